@@ -1,0 +1,130 @@
+"""From scenario values to the nondimensional parameters the models use.
+
+:func:`split` separates a :class:`~satdrag_jax.scenario.Scenario` into a static
+:class:`Config` (strings and integers: what to compile) and a dict of float values (what can
+be swept, traced and differentiated). :func:`build` turns those values into a
+:class:`Params` pytree with pure ``jax.numpy`` arithmetic, so a gradient with respect to
+``atmosphere.H_km`` or ``orbit.e0`` flows through the unit conversions.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .atmosphere import Exponential
+from .constants import HOURS_PER_DAY, R_E_KM, hours_to_tau
+from .scenario import SIZE_KEYS, Scenario
+
+DEG = jnp.pi / 180.0
+
+
+class Config(NamedTuple):
+    """Static (compile-time) choices of a scenario."""
+
+    control: str
+    atmosphere: str
+    size_key: str
+    eps_given: bool
+    method: str
+    steps_per_rev: int
+    max_revolutions: int
+    rtol: float
+    atol: float
+
+
+class Params(NamedTuple):
+    """Nondimensional parameters of one trajectory (lengths in ``r1``, time in ``tau``).
+
+    Attributes:
+        p0, e0, sigma0, theta0, i0, node0: initial elements (angles in rad).
+        atmosphere: the density law and its parameters.
+        eps, cx, cy, cn, c1: small parameter (1.4) and aerodynamic coefficients.
+        r1_km: drag radius, km (for converting results back).
+        r_earth: Earth's radius over ``r1`` (re-entry when the perigee falls below it).
+        e_stop, rp_stop, tau_stop: stop conditions (``-inf``/``inf`` where not set).
+        cutoff: the drag arc ends where density < exp(-cutoff) x perigee density.
+        valid: whether the values are physically admissible (checked inside jit for batches).
+    """
+
+    p0: jnp.ndarray
+    e0: jnp.ndarray
+    sigma0: jnp.ndarray
+    theta0: jnp.ndarray
+    i0: jnp.ndarray
+    node0: jnp.ndarray
+    atmosphere: Exponential
+    eps: jnp.ndarray
+    cx: jnp.ndarray
+    cy: jnp.ndarray
+    cn: jnp.ndarray
+    c1: jnp.ndarray
+    r1_km: jnp.ndarray
+    r_earth: jnp.ndarray
+    e_stop: jnp.ndarray
+    rp_stop: jnp.ndarray
+    tau_stop: jnp.ndarray
+    cutoff: jnp.ndarray
+    valid: jnp.ndarray
+
+
+def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
+    """Static configuration and float values (dotted keys) of a scenario."""
+    v = scenario.values
+    config = Config(
+        control=v["vehicle.control"],
+        atmosphere=v["atmosphere.model"],
+        size_key=next(k for k in SIZE_KEYS if k in v),
+        eps_given="vehicle.eps" in v,
+        method=v["solver.method"],
+        steps_per_rev=int(v["solver.steps_per_rev"]),
+        max_revolutions=int(v["solver.max_revolutions"]),
+        rtol=float(v["solver.rtol"]),
+        atol=float(v["solver.atol"]),
+    )
+    values = {k: float(x) for k, x in v.items() if isinstance(x, float)}
+    return config, values
+
+
+def build(values: dict, config: Config) -> Params:
+    """Nondimensional :class:`Params` from float values keyed by dotted scenario keys.
+
+    Pure ``jax.numpy``: traceable, vmappable and differentiable in every value.
+    """
+    f = {k: jnp.asarray(x, dtype=jnp.float64) for k, x in values.items()}
+    r1 = f["atmosphere.r1_km"]
+    e0 = f["orbit.e0"]
+    if config.size_key == "orbit.p0_km":
+        p0_km = f["orbit.p0_km"]
+    elif config.size_key == "orbit.rp0_km":
+        p0_km = f["orbit.rp0_km"] * (1.0 + e0)
+    else:
+        p0_km = (R_E_KM + f["orbit.hp0_km"]) * (1.0 + e0)
+    if config.eps_given:
+        eps = f["vehicle.eps"]
+    else:  # eq. (1.4): rho1 [kg/m^3] * r1 [m] * S [m^2] / (2 m [kg])
+        eps = f["vehicle.rho1_kg_m3"] * r1 * 1e3 * f["vehicle.area_m2"] / (2.0 * f["vehicle.mass_kg"])
+    inf = jnp.asarray(jnp.inf, dtype=jnp.float64)
+    e_stop = f.get("stop.e", -inf)
+    hp_stop = f.get("stop.perigee_altitude_km")
+    rp_stop = -inf if hp_stop is None else (R_E_KM + hp_stop) / r1
+    days = f.get("stop.days")
+    tau_stop = inf if days is None else hours_to_tau(days * HOURS_PER_DAY, r1)
+    h = f["atmosphere.H_km"] / r1
+    p0 = p0_km / r1
+    r_earth = R_E_KM / r1
+    cut = f["solver.cutoff"]
+    valid = (
+        (e0 >= 0.0) & (e0 < 1.0) & (h > 0.0) & (eps >= 0.0) & (p0 > 0.0) & (r1 > 0.0)
+        & (p0 / (1.0 + e0) > r_earth) & (f["vehicle.cx"] >= 0.0) & (f["vehicle.c1"] >= 0.0)
+    )
+    finite = jnp.all(jnp.isfinite(jnp.stack([e0, p0, h, eps, r1, f["vehicle.cx"], f["vehicle.cy"], f["vehicle.cn"]])))
+    return Params(
+        p0=p0, e0=e0, sigma0=f["orbit.sigma0_deg"] * DEG, theta0=f["orbit.theta0_deg"] * DEG,
+        i0=f["orbit.i0_deg"] * DEG, node0=f["orbit.node0_deg"] * DEG,
+        atmosphere=Exponential(h=h),
+        eps=eps, cx=f["vehicle.cx"], cy=f["vehicle.cy"], cn=f["vehicle.cn"], c1=f["vehicle.c1"],
+        r1_km=r1, r_earth=r_earth, e_stop=e_stop, rp_stop=rp_stop, tau_stop=tau_stop,
+        cutoff=cut, valid=valid & finite,
+    )

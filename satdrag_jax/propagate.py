@@ -1,0 +1,234 @@
+"""The exact propagator: the equations (1.5)-(1.8), (3.1) marched revolution by revolution.
+
+Each pass of the loop covers one revolution, centred on a perigee:
+
+1. the drag-free part (density below ``exp(-cutoff)`` of the perigee density: under float64
+   round-off of the pulse it would add to) is passed in closed form, elements fixed and time
+   from Kepler's equation (1.10);
+2. the drag arc ``theta in [-theta_c, 0]`` then ``[0, theta_c]`` is integrated in the
+   longitude ``L`` with fixed-step RK4 or the adaptive solver. Perigee (and, on a full
+   revolution, apogee) are segment ends, so the switched lift controls (2.1), (2.9) never
+   change sign inside a step; the segment ends are moved onto the osculating perigee by
+   Newton steps, since ``sigma`` (hence ``L`` at perigee) drifts while the arc is integrated.
+
+Stops (``e``, perigee altitude, time, re-entry below the Earth's surface) are events located
+inside the step where they occur; the time stop may also fall inside a coast, where it is
+solved from Kepler's equation.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import lax
+
+from . import kepler
+from .dynamics import exact
+from .dynamics.exact import DELTA, INC, K, NODE, P, Q, TAU, Forces
+from .integrate import adaptive_segment, rk4_segment, rk4_step
+from .params import Config, Params
+
+TWO_PI = 2.0 * jnp.pi
+
+# Per-trajectory status codes.
+RUNNING = -1
+STOPPED = 0  # a stop condition was reached
+REENTERED = 1  # the perigee fell below the Earth's surface
+STEP_LIMIT = 2  # max_revolutions passes of the loop without reaching a stop
+INVALID = 3  # inadmissible parameters, or the state left the admissible region (e >= 1, NaN)
+STATUS_NAMES = {STOPPED: "stopped", REENTERED: "reentered", STEP_LIMIT: "step_limit", INVALID: "invalid"}
+
+_ALIGN_ITERATIONS = 2
+
+
+class Final(NamedTuple):
+    """Final state of one exact trajectory, nondimensional."""
+
+    y: jnp.ndarray  # state vector at the end
+    L: jnp.ndarray  # longitude at the end
+    sigma: jnp.ndarray  # continuous line of apsides at the end, rad
+    status: jnp.ndarray
+    iterations: jnp.ndarray
+    history: jnp.ndarray | None  # (n, 8): tau, p, e, sigma, i, node, omega, rp per revolution
+
+
+class _Carry(NamedTuple):
+    L: jnp.ndarray
+    y: jnp.ndarray
+    m: jnp.ndarray  # index of the perigee the current arc is centred on
+    sigma: jnp.ndarray  # continuous sigma at the last pass
+    status: jnp.ndarray
+    n: jnp.ndarray
+    history: jnp.ndarray | None
+
+
+def _unwrap(raw, previous):
+    """The angle ``raw + 2 pi k`` closest to ``previous``."""
+    return raw + TWO_PI * jnp.round((previous - raw) / TWO_PI)
+
+
+def _sigma(y, previous):
+    return _unwrap(jnp.arctan2(y[Q], y[K]), previous)
+
+
+def _events(y, prm: Params):
+    """Stop functions, positive while the run goes on: e, perigee altitude, time, re-entry."""
+    e = exact.eccentricity(y)
+    rp = y[P] / (1.0 + e)
+    return jnp.stack([e - prm.e_stop, rp - prm.rp_stop, prm.tau_stop - y[TAU], rp - prm.r_earth])
+
+
+def _lift(config: Config, prm: Params, after_perigee: bool):
+    """Lift coefficient on a half-revolution: constant cy, or the switched laws (2.1), (2.9).
+
+    (2.1) "perigee-raise": Cy = -C1 for 0 < theta < pi, +C1 for pi < theta < 2 pi;
+    (2.9) "perigee-lower": the opposite signs.
+    """
+    if config.control == "none":
+        return prm.cy
+    sign = -1.0 if after_perigee else 1.0
+    if config.control == "perigee-lower":
+        sign = -sign
+    return sign * prm.c1
+
+
+def _cutoff_angle(y, prm: Params):
+    """Half-width ``theta_c`` of the drag arc around perigee (pi when drag acts everywhere)."""
+    e = exact.eccentricity(y)
+    p = y[P]
+    rp = p / (1.0 + e)
+    rc = prm.atmosphere.cutoff_radius(rp, prm.cutoff)
+    safe_e = jnp.where(e > 0.0, e, 1.0)
+    cos_c = jnp.where(e > 0.0, (p / rc - 1.0) / safe_e, -2.0)
+    return jnp.where(cos_c <= -1.0, jnp.pi, jnp.arccos(jnp.clip(cos_c, -1.0, 1.0)))
+
+
+def _align(L, y, target_theta, sigma_ref, args):
+    """Newton steps in ``L`` that put ``theta = L - sigma(L)`` on ``target_theta``."""
+
+    def body(_, c):
+        L, y = c
+        sigma = _sigma(y, sigma_ref)
+        resid = L - sigma - target_theta
+        d = exact.rates_longitude(L, y, args)
+        e2 = y[K] ** 2 + y[Q] ** 2
+        dsigma = (y[K] * d[Q] - y[Q] * d[K]) / jnp.where(e2 > 0.0, e2, 1.0)
+        dx = -resid / (1.0 - dsigma)
+        return L + dx, rk4_step(exact.rates_longitude, L, y, dx, args)
+
+    return lax.fori_loop(0, _ALIGN_ITERATIONS, body, (L, y))
+
+
+def initial_state(prm: Params):
+    """State vector and longitude at the start."""
+    y0 = jnp.stack([
+        prm.p0, prm.e0 * jnp.cos(prm.sigma0), prm.e0 * jnp.sin(prm.sigma0), jnp.zeros_like(prm.p0),
+        prm.i0, prm.node0, jnp.zeros_like(prm.p0),
+    ])
+    return y0, prm.sigma0 + prm.theta0
+
+
+def propagate(prm: Params, config: Config, history: int = 0) -> Final:
+    """Integrate the exact equations from the initial elements until a stop.
+
+    Args:
+        prm: nondimensional parameters (see :func:`satdrag_jax.params.build`).
+        config: static choices (control law, method, steps per revolution, step limit).
+        history: if positive, record the state after each of the first ``history`` passes.
+
+    Returns:
+        :class:`Final`.
+    """
+    n_half = config.steps_per_rev // 2
+    controlled = config.control != "none"
+
+    def event(y):
+        return jnp.min(_events(y, prm))
+
+    def segment(x0, x1, y0, forces):
+        args = (forces, prm.atmosphere)
+        if config.method == "rk4":
+            return rk4_segment(exact.rates_longitude, x0, x1, y0, n_half, args, event)
+        return adaptive_segment(
+            exact.rates_longitude, x0, x1, y0, args, event, rtol=config.rtol, atol=config.atol
+        )
+
+    def forces(after_perigee):
+        return Forces(prm.eps, prm.cx, _lift(config, prm, after_perigee), prm.cn)
+
+    def body(c: _Carry) -> _Carry:
+        y, L = c.y, c.L
+        e = exact.eccentricity(y)
+        sigma = _sigma(y, c.sigma)
+        theta_c = _cutoff_angle(y, prm)
+        Lp = sigma + TWO_PI * c.m
+        x_a = jnp.maximum(L, Lp - theta_c)
+        x_mid = jnp.maximum(L, Lp)
+
+        # 1. Coast through the drag-free part; the time stop may fall inside it.
+        dtau = kepler.time_between(L - sigma, x_a - sigma, y[P], e)
+        coast_stop = y[TAU] + dtau >= prm.tau_stop
+        theta_stop = kepler.true_anomaly_at(L - sigma, prm.tau_stop - y[TAU], y[P], e)
+        L_coast = jnp.where(coast_stop, theta_stop + sigma, x_a)
+        y_coast = y.at[TAU].set(jnp.where(coast_stop, prm.tau_stop, y[TAU] + dtau))
+
+        # 2. The drag arc, in two halves meeting at perigee.
+        f1 = forces(False)
+        s1 = segment(x_a, x_mid, y_coast, f1)
+        L1, y1 = s1.x, s1.y
+        if controlled:
+            L1a, y1a = _align(L1, y1, TWO_PI * c.m, sigma, (f1, prm.atmosphere))
+            L1 = jnp.where(s1.hit, L1, L1a)
+            y1 = jnp.where(s1.hit, y1, y1a)
+        x_b = jnp.maximum(Lp + theta_c, L1)
+        f2 = forces(True)
+        s2 = segment(L1, x_b, y1, f2)
+        L2, y2 = s2.x, s2.y
+        if controlled:
+            # On a full revolution the arc ends at apogee, where the control switches too.
+            L2a, y2a = _align(L2, y2, TWO_PI * c.m + jnp.pi, sigma, (f2, prm.atmosphere))
+            full = theta_c >= jnp.pi
+            L2 = jnp.where(full & ~s2.hit, L2a, L2)
+            y2 = jnp.where(full & ~s2.hit, y2a, y2)
+
+        hit1 = s1.hit
+        hit2 = ~hit1 & s2.hit
+        L_new = jnp.where(coast_stop, L_coast, jnp.where(hit1, L1, L2))
+        y_new = jnp.where(coast_stop, y_coast, jnp.where(hit1, y1, y2))
+        stopped = coast_stop | hit1 | hit2
+        g = _events(y_new, prm)
+        reentered = jnp.argmin(g) == 3
+        bad = ~jnp.all(jnp.isfinite(y_new)) | (exact.eccentricity(y_new) >= 1.0) | (y_new[P] <= 0.0)
+        n = c.n + 1
+        status = jnp.where(
+            bad, INVALID,
+            jnp.where(stopped, jnp.where(reentered & ~coast_stop, REENTERED, STOPPED),
+                      jnp.where(n >= config.max_revolutions, STEP_LIMIT, RUNNING)),
+        )
+        sigma_new = _sigma(y_new, sigma)
+        hist = c.history
+        if hist is not None:
+            row = _history_row(y_new, sigma_new)
+            hist = lax.dynamic_update_index_in_dim(hist, row, jnp.minimum(n, hist.shape[0] - 1), 0)
+        return _Carry(L_new, y_new, c.m + 1, sigma_new, status, n, hist)
+
+    y0, L0 = initial_state(prm)
+    m0 = jnp.ceil((prm.theta0 - _cutoff_angle(y0, prm)) / TWO_PI)
+    status0 = jnp.where(prm.valid, RUNNING, INVALID)
+    g0 = _events(y0, prm)
+    status0 = jnp.where((status0 == RUNNING) & (jnp.min(g0) <= 0.0),
+                        jnp.where(jnp.argmin(g0) == 3, REENTERED, STOPPED), status0)
+    hist0 = None
+    if history:
+        # Row 0 is the start, row n the state after pass n.
+        hist0 = jnp.full((history + 1, 8), jnp.nan).at[0].set(_history_row(y0, prm.sigma0))
+    carry = _Carry(L0, y0, m0, prm.sigma0, status0, jnp.array(0), hist0)
+    out = lax.while_loop(lambda c: c.status == RUNNING, body, carry)
+    return Final(out.y, out.L, out.sigma, out.status, out.n, out.history)
+
+
+def _history_row(y, sigma):
+    e = exact.eccentricity(y)
+    return jnp.stack([y[TAU], y[P], e, sigma, y[INC], y[NODE], sigma + y[DELTA], y[P] / (1.0 + e)])
+

@@ -1,0 +1,385 @@
+"""The scenario file (TOML): parse, validate, and the built-in paper scenarios.
+
+A scenario is the project's public contract: one TOML file with the sections ``[orbit]``,
+``[atmosphere]``, ``[vehicle]``, ``[stop]`` and optionally ``[solver]``, units in the key names.
+:func:`load_scenario` reads a built-in name or a path, applies overrides given as dotted keys
+(``"atmosphere.H_km"``) and returns an immutable, validated :class:`Scenario`.
+
+Every problem with user input raises :class:`ScenarioError`, a ``ValueError`` whose one-line
+message names the field, the value given and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+from .constants import R_E_KM
+
+
+class ScenarioError(ValueError):
+    """Invalid scenario input; the message names the field, its value and what is allowed."""
+
+
+CONTROLS = ("none", "perigee-raise", "perigee-lower")
+ATMOSPHERES = ("exponential",)
+METHODS = ("rk4", "adaptive")
+
+# Mutually exclusive groups: exactly one member of the size group; eps or its three factors.
+SIZE_KEYS = ("orbit.p0_km", "orbit.rp0_km", "orbit.hp0_km")
+EPS_FACTORS = ("vehicle.rho1_kg_m3", "vehicle.area_m2", "vehicle.mass_kg")
+STOP_KEYS = ("stop.e", "stop.perigee_altitude_km", "stop.days")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Field:
+    kind: type  # float, int or str
+    default: Any = None  # None: no default (optional or required, see `required`)
+    check: Any = None  # callable(value) -> None or a string saying what is allowed
+    required: bool = False
+    doc: str = ""
+
+
+def _range(lo=None, hi=None, lo_open=False, hi_open=False):
+    """A check that a number lies in an interval; returns the 'allowed' text or None."""
+
+    def check(v):
+        ok = True
+        if lo is not None:
+            ok &= v > lo if lo_open else v >= lo
+        if hi is not None:
+            ok &= v < hi if hi_open else v <= hi
+        if ok:
+            return None
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        return f"must be in {left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+
+    return check
+
+
+def _choice(options):
+    def check(v):
+        return None if v in options else "must be one of " + ", ".join(repr(o) for o in options)
+
+    return check
+
+
+def _even_at_least(n):
+    def check(v):
+        return None if (v >= n and v % 2 == 0) else f"must be an even integer >= {n}"
+
+    return check
+
+
+_POS = _range(0.0, None, lo_open=True)
+_NONNEG = _range(0.0, None)
+_ANY = None
+
+SCHEMA: dict[str, dict[str, _Field]] = {
+    "orbit": {
+        "e0": _Field(float, required=True, check=_range(0.0, 1.0, hi_open=True),
+                     doc="initial eccentricity"),
+        "p0_km": _Field(float, check=_POS, doc="initial focal parameter p*r1, km"),
+        "rp0_km": _Field(float, check=_POS, doc="initial perigee radius (geocentric), km"),
+        "hp0_km": _Field(float, check=_range(0.0, None), doc="initial perigee altitude above R_E, km"),
+        "sigma0_deg": _Field(float, 0.0, doc="line of apsides (argument of perigee) at start, deg"),
+        "theta0_deg": _Field(float, 0.0, doc="true anomaly at start, deg"),
+        "i0_deg": _Field(float, 0.0, check=_range(0.0, 180.0), doc="inclination, deg"),
+        "node0_deg": _Field(float, 0.0, doc="longitude of the ascending node, deg"),
+    },
+    "atmosphere": {
+        "model": _Field(str, "exponential", check=_choice(ATMOSPHERES), doc="density law"),
+        "r1_km": _Field(float, 6520.0, check=_POS, doc="characteristic drag radius (geocentric), km"),
+        "H_km": _Field(float, 20.0, check=_POS, doc="density scale height, km"),
+    },
+    "vehicle": {
+        "eps": _Field(float, check=_NONNEG, doc="small parameter rho1*r1*S/(2m), eq. (1.4)"),
+        "rho1_kg_m3": _Field(float, check=_NONNEG, doc="density at r1, kg/m^3"),
+        "area_m2": _Field(float, check=_NONNEG, doc="reference area S, m^2"),
+        "mass_kg": _Field(float, check=_POS, doc="mass, kg"),
+        "cx": _Field(float, 1.0, check=_NONNEG, doc="drag coefficient"),
+        "cy": _Field(float, 0.0, doc="lift coefficient (positive: outward radial component)"),
+        "cn": _Field(float, 0.0, doc="lateral force coefficient, eq. (3.1)"),
+        "control": _Field(str, "none", check=_choice(CONTROLS), doc="lift control law"),
+        "c1": _Field(float, 1.0, check=_NONNEG, doc="size of the switched lift, (2.1)/(2.9)"),
+    },
+    "stop": {
+        "e": _Field(float, check=_range(0.0, 1.0, hi_open=True), doc="stop when e falls to this"),
+        "perigee_altitude_km": _Field(float, doc="stop when the perigee altitude falls to this, km"),
+        "days": _Field(float, check=_POS, doc="stop after this long, days"),
+    },
+    "solver": {
+        "method": _Field(str, "rk4", check=_choice(METHODS), doc="fixed-step RK4 or adaptive"),
+        "steps_per_rev": _Field(int, 256, check=_even_at_least(8),
+                                doc="RK4 steps over the drag arc of one revolution"),
+        "rtol": _Field(float, 1e-11, check=_range(1e-15, 1e-2), doc="adaptive relative tolerance"),
+        "atol": _Field(float, 1e-13, check=_range(1e-18, 1e-2), doc="adaptive absolute tolerance"),
+        "max_revolutions": _Field(int, 200000, check=_range(1, None), doc="step limit"),
+        "cutoff": _Field(float, 40.0, check=_range(5.0, 700.0),
+                         doc="drag arc ends where density/perigee density < exp(-cutoff)"),
+    },
+}
+
+TOP_LEVEL = {"name"}
+
+
+def _fmt(v):
+    return repr(v) if isinstance(v, str) else f"{v!r}"
+
+
+def _coerce(key: str, value: Any, field: _Field):
+    """Convert a TOML or command-line value to the field's type, or raise ScenarioError."""
+    kind = field.kind
+    if kind is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{key} = {_fmt(value)}: must be a string")
+        return value
+    if isinstance(value, bool):
+        raise ScenarioError(f"{key} = {_fmt(value)}: must be a number, not a boolean")
+    if isinstance(value, str):
+        try:
+            value = int(value) if kind is int else float(value)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise ScenarioError(f"{key} = {_fmt(value)}: must be {what}") from None
+    if not isinstance(value, (int, float)):
+        raise ScenarioError(f"{key} = {_fmt(value)}: must be a number")
+    if kind is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise ScenarioError(f"{key} = {_fmt(value)}: must be an integer")
+        return int(value)
+    value = float(value)
+    if not math.isfinite(value):
+        raise ScenarioError(f"{key} = {_fmt(value)}: must be a finite number")
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A validated, immutable scenario.
+
+    Attributes:
+        name: the scenario's name.
+        values: every set key as ``"section.key" -> value`` (defaults filled in), read-only.
+    """
+
+    name: str
+    values: Mapping[str, Any]
+
+    def __getitem__(self, key: str):
+        return self.values[key]
+
+    def get(self, key: str, default=None):
+        return self.values.get(key, default)
+
+    def replace(self, **overrides) -> "Scenario":
+        """A new scenario with dotted-key overrides applied (``**{"atmosphere.H_km": 25.0}``)."""
+        return _build(self.name, _nested(self.values), overrides)
+
+    def numeric_keys(self) -> tuple[str, ...]:
+        """The keys whose values are numbers (those that can be swept or differentiated)."""
+        return tuple(k for k, v in self.values.items() if _field(k).kind is float)
+
+    def to_toml(self) -> str:
+        """The scenario as TOML text that :func:`load_scenario` reads back unchanged."""
+        lines = [f'name = "{self.name}"']
+        for section, fields in SCHEMA.items():
+            keys = [k for k in fields if f"{section}.{k}" in self.values]
+            if not keys:
+                continue
+            lines.append("")
+            lines.append(f"[{section}]")
+            for k in keys:
+                v = self.values[f"{section}.{k}"]
+                text = f'"{v}"' if isinstance(v, str) else repr(v)
+                lines.append(f"{k} = {text:<14} # {fields[k].doc}")
+        return "\n".join(lines) + "\n"
+
+
+def _field(key: str) -> _Field:
+    section, _, name = key.partition(".")
+    return SCHEMA[section][name]
+
+
+def _nested(values: Mapping[str, Any]) -> dict:
+    out: dict = {}
+    for key, v in values.items():
+        section, _, name = key.partition(".")
+        out.setdefault(section, {})[name] = v
+    return out
+
+
+def _normalise_override_key(key: str) -> str:
+    return key.replace("__", ".", 1) if "." not in key else key
+
+
+def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> Scenario:
+    flat: dict[str, Any] = {}
+    for section, content in data.items():
+        if section in TOP_LEVEL:
+            continue
+        if section not in SCHEMA:
+            raise ScenarioError(
+                f"[{section}]: unknown section; allowed: " + ", ".join(f"[{s}]" for s in SCHEMA)
+            )
+        if not isinstance(content, Mapping):
+            raise ScenarioError(f"{section} = {_fmt(content)}: must be a table [{section}]")
+        for k, v in content.items():
+            key = f"{section}.{k}"
+            if k not in SCHEMA[section]:
+                raise ScenarioError(
+                    f"{key}: unknown key; allowed in [{section}]: " + ", ".join(SCHEMA[section])
+                )
+            flat[key] = v
+    for raw_key, v in overrides.items():
+        key = _normalise_override_key(raw_key)
+        section, _, k = key.partition(".")
+        if section not in SCHEMA or k not in SCHEMA[section]:
+            known = ", ".join(f"{s}.{f}" for s in SCHEMA for f in SCHEMA[s])
+            raise ScenarioError(f"{key}: unknown key; allowed: {known}")
+        # Setting one member of an exclusive group replaces the others.
+        for group in (SIZE_KEYS, EPS_FACTORS + ("vehicle.eps",)):
+            if key in group:
+                for other in group:
+                    if other != key and not (key in EPS_FACTORS and other in EPS_FACTORS):
+                        flat.pop(other, None)
+        flat[key] = v
+
+    values: dict[str, Any] = {}
+    for section, fields in SCHEMA.items():
+        for k, field in fields.items():
+            key = f"{section}.{k}"
+            if key in flat:
+                v = _coerce(key, flat[key], field)
+            elif field.default is not None:
+                v = field.default
+            elif field.required:
+                raise ScenarioError(f"{key}: missing; {field.doc} is required")
+            else:
+                continue
+            if field.check is not None:
+                why = field.check(v)
+                if why:
+                    raise ScenarioError(f"{key} = {_fmt(v)}: {why}")
+            values[key] = v
+
+    _check_groups(values)
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string")
+    return Scenario(name=name, values=MappingProxyType(values))
+
+
+def _check_groups(values: dict[str, Any]) -> None:
+    size = [k for k in SIZE_KEYS if k in values]
+    if len(size) != 1:
+        raise ScenarioError(
+            f"orbit: {'none' if not size else ', '.join(size)} given; exactly one of "
+            "orbit.p0_km, orbit.rp0_km, orbit.hp0_km is required"
+        )
+    factors = [k for k in EPS_FACTORS if k in values]
+    if "vehicle.eps" in values and factors:
+        raise ScenarioError(
+            f"vehicle.eps and {', '.join(factors)}: give either vehicle.eps or all of "
+            "vehicle.rho1_kg_m3, vehicle.area_m2, vehicle.mass_kg"
+        )
+    if "vehicle.eps" not in values:
+        if len(factors) != 3:
+            raise ScenarioError(
+                "vehicle.eps: missing; give vehicle.eps or all of vehicle.rho1_kg_m3, "
+                "vehicle.area_m2, vehicle.mass_kg"
+            )
+    if not any(k in values for k in STOP_KEYS):
+        raise ScenarioError(
+            "stop: no stop condition; give at least one of stop.e, stop.perigee_altitude_km, "
+            "stop.days"
+        )
+    rp0 = perigee_radius_km(values)
+    if rp0 <= R_E_KM:
+        raise ScenarioError(
+            f"{size[0]} = {values[size[0]]!r}: perigee radius {rp0:.3f} km is below the Earth's "
+            f"surface; it must exceed R_E = {R_E_KM} km"
+        )
+    if "stop.e" in values and values["stop.e"] > values["orbit.e0"]:
+        raise ScenarioError(
+            f"stop.e = {values['stop.e']!r}: must not exceed orbit.e0 = {values['orbit.e0']!r} "
+            "(the run stops when e falls to stop.e)"
+        )
+    if values["vehicle.control"] != "none" and values["vehicle.cy"] != 0.0:
+        raise ScenarioError(
+            f"vehicle.cy = {values['vehicle.cy']!r}: must be 0 when vehicle.control = "
+            f"{values['vehicle.control']!r} (the control sets the lift; its size is vehicle.c1)"
+        )
+    if values["vehicle.cn"] != 0.0:
+        i0 = values["orbit.i0_deg"]
+        if i0 <= 0.0 or i0 >= 180.0:
+            raise ScenarioError(
+                f"orbit.i0_deg = {i0!r}: must be in (0, 180) when vehicle.cn != 0 "
+                "(the node of an equatorial orbit is undefined, eq. (3.1))"
+            )
+
+
+def perigee_radius_km(values: Mapping[str, Any]) -> float:
+    """Initial perigee radius (km) from whichever of p0_km, rp0_km, hp0_km is set."""
+    if "orbit.p0_km" in values:
+        return values["orbit.p0_km"] / (1.0 + values["orbit.e0"])
+    if "orbit.rp0_km" in values:
+        return values["orbit.rp0_km"]
+    return R_E_KM + values["orbit.hp0_km"]
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios."""
+    files = resources.files("satdrag_jax") / "scenarios"
+    return sorted(f.name[:-5] for f in files.iterdir() if f.name.endswith(".toml"))
+
+
+def builtin_text(name: str) -> str:
+    """The TOML text of a built-in scenario (with its comments)."""
+    return (resources.files("satdrag_jax") / "scenarios" / f"{name}.toml").read_text()
+
+
+def load_scenario(name_or_path: "str | Path | Scenario", **overrides) -> Scenario:
+    """Load a built-in scenario by name or a TOML file by path, validate it, apply overrides.
+
+    Args:
+        name_or_path: a built-in name (see :func:`builtin_names`), a path to a ``.toml`` file,
+            or an existing :class:`Scenario`.
+        **overrides: dotted keys and values, e.g. ``**{"atmosphere.H_km": 25.0}``, or
+            ``atmosphere__H_km=25.0``. Setting one of ``orbit.p0_km``/``rp0_km``/``hp0_km``
+            replaces whichever was set before (likewise ``vehicle.eps`` and its factors).
+
+    Returns:
+        A validated, immutable :class:`Scenario`.
+
+    Raises:
+        ScenarioError: with a one-line message naming the field, its value and what is allowed.
+    """
+    if isinstance(name_or_path, Scenario):
+        return name_or_path.replace(**overrides) if overrides else name_or_path
+    text = None
+    label = str(name_or_path)
+    if isinstance(name_or_path, str) and name_or_path in builtin_names():
+        text = builtin_text(name_or_path)
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ScenarioError(
+                f"scenario {label!r}: no such file or built-in scenario; built-in: "
+                + ", ".join(builtin_names())
+            )
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"scenario {label!r}: cannot read file ({exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {label!r}: malformed TOML ({exc})") from None
+    name = data.get("name", Path(label).stem)
+    return _build(name, data, overrides)
