@@ -162,7 +162,7 @@ def adaptive_segment(
     kwargs = {}
     if event is not None:
         kwargs["event"] = diffrax.Event(
-            lambda t, y, a, **kw: event(y), root_finder=optx.Newton(rtol=1e-13, atol=1e-15)
+            lambda t, y, args, **kw: event(y), root_finder=optx.Newton(rtol=1e-13, atol=1e-15)
         )
     sol = diffrax.diffeqsolve(
         term, diffrax.Dopri8(), x0, end, (end - x0) / 16.0, y0, args=args,

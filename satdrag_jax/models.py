@@ -230,6 +230,8 @@ def run_batch(scenario: Scenario | str, varying: Mapping[str, Any], model: str =
     keys = tuple(sorted(varying))
     sc = _restructure(sc, keys)
     config, values = split(sc)
+    if "vehicle.cn" in keys:
+        config = config._replace(lateral=True)
     arrays = {k: np.asarray(varying[k], dtype=np.float64) for k in keys}
     sizes = {a.shape for a in arrays.values()}
     if len(sizes) != 1 or len(next(iter(sizes))) != 1:
@@ -263,6 +265,8 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
     sc = _restructure(load_scenario(scenario), tuple(params))
     config, values = split(sc)
     keys = tuple(params)
+    if "vehicle.cn" in keys:
+        config = config._replace(lateral=True)
     fixed = {k: jnp.asarray(x) for k, x in values.items() if k not in keys}
 
     def raw(x):

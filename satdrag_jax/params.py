@@ -32,6 +32,7 @@ class Config(NamedTuple):
     max_revolutions: int
     rtol: float
     atol: float
+    lateral: bool  # whether the lateral force (3.1) is on (cn != 0, or cn varies)
 
 
 class Params(NamedTuple):
@@ -82,6 +83,7 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
         max_revolutions=int(v["solver.max_revolutions"]),
         rtol=float(v["solver.rtol"]),
         atol=float(v["solver.atol"]),
+        lateral=v["vehicle.cn"] != 0.0,
     )
     values = {k: float(x) for k, x in v.items() if isinstance(x, float)}
     return config, values

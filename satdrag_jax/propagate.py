@@ -18,6 +18,7 @@ solved from Kepler's equation.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -104,18 +105,18 @@ def _cutoff_angle(y, prm: Params):
     return jnp.where(cos_c <= -1.0, jnp.pi, jnp.arccos(jnp.clip(cos_c, -1.0, 1.0)))
 
 
-def _align(L, y, target_theta, sigma_ref, args):
+def _align(rates, L, y, target_theta, sigma_ref, args):
     """Newton steps in ``L`` that put ``theta = L - sigma(L)`` on ``target_theta``."""
 
     def body(_, c):
         L, y = c
         sigma = _sigma(y, sigma_ref)
         resid = L - sigma - target_theta
-        d = exact.rates_longitude(L, y, args)
+        d = rates(L, y, args)
         e2 = y[K] ** 2 + y[Q] ** 2
         dsigma = (y[K] * d[Q] - y[Q] * d[K]) / jnp.where(e2 > 0.0, e2, 1.0)
         dx = -resid / (1.0 - dsigma)
-        return L + dx, rk4_step(exact.rates_longitude, L, y, dx, args)
+        return L + dx, rk4_step(rates, L, y, dx, args)
 
     return lax.fori_loop(0, _ALIGN_ITERATIONS, body, (L, y))
 
@@ -142,6 +143,7 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
     """
     n_half = config.steps_per_rev // 2
     controlled = config.control != "none"
+    rates = functools.partial(exact.rates_longitude, lateral=config.lateral)
 
     def event(y):
         return jnp.min(_events(y, prm))
@@ -149,10 +151,8 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
     def segment(x0, x1, y0, forces):
         args = (forces, prm.atmosphere)
         if config.method == "rk4":
-            return rk4_segment(exact.rates_longitude, x0, x1, y0, n_half, args, event)
-        return adaptive_segment(
-            exact.rates_longitude, x0, x1, y0, args, event, rtol=config.rtol, atol=config.atol
-        )
+            return rk4_segment(rates, x0, x1, y0, n_half, args, event)
+        return adaptive_segment(rates, x0, x1, y0, args, event, rtol=config.rtol, atol=config.atol)
 
     def forces(after_perigee):
         return Forces(prm.eps, prm.cx, _lift(config, prm, after_perigee), prm.cn)
@@ -178,7 +178,7 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
         s1 = segment(x_a, x_mid, y_coast, f1)
         L1, y1 = s1.x, s1.y
         if controlled:
-            L1a, y1a = _align(L1, y1, TWO_PI * c.m, sigma, (f1, prm.atmosphere))
+            L1a, y1a = _align(rates, L1, y1, TWO_PI * c.m, sigma, (f1, prm.atmosphere))
             L1 = jnp.where(s1.hit, L1, L1a)
             y1 = jnp.where(s1.hit, y1, y1a)
         x_b = jnp.maximum(Lp + theta_c, L1)
@@ -187,7 +187,7 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
         L2, y2 = s2.x, s2.y
         if controlled:
             # On a full revolution the arc ends at apogee, where the control switches too.
-            L2a, y2a = _align(L2, y2, TWO_PI * c.m + jnp.pi, sigma, (f2, prm.atmosphere))
+            L2a, y2a = _align(rates, L2, y2, TWO_PI * c.m + jnp.pi, sigma, (f2, prm.atmosphere))
             full = theta_c >= jnp.pi
             L2 = jnp.where(full & ~s2.hit, L2a, L2)
             y2 = jnp.where(full & ~s2.hit, y2a, y2)

@@ -57,7 +57,7 @@ def _range(lo=None, hi=None, lo_open=False, hi_open=False):
         if ok:
             return None
         left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
+        right = ")" if hi_open or hi is None else "]"
         return f"must be in {left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
 
     return check
@@ -116,7 +116,7 @@ SCHEMA: dict[str, dict[str, _Field]] = {
     },
     "solver": {
         "method": _Field(str, "rk4", check=_choice(METHODS), doc="fixed-step RK4 or adaptive"),
-        "steps_per_rev": _Field(int, 256, check=_even_at_least(8),
+        "steps_per_rev": _Field(int, 64, check=_even_at_least(8),
                                 doc="RK4 steps over the drag arc of one revolution"),
         "rtol": _Field(float, 1e-11, check=_range(1e-15, 1e-2), doc="adaptive relative tolerance"),
         "atol": _Field(float, 1e-13, check=_range(1e-18, 1e-2), doc="adaptive absolute tolerance"),

@@ -60,7 +60,7 @@ def perigee_radius(y):
     return y[P] / (1.0 + eccentricity(y))
 
 
-def rates_tau(L, y, forces: Forces, atmosphere):
+def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
     """Right-hand sides ``dy/dtau`` of eqs. (1.5)-(1.7) and (3.1) in the non-singular state.
 
     Args:
@@ -68,6 +68,7 @@ def rates_tau(L, y, forces: Forces, atmosphere):
         y: state vector (see module docstring).
         forces: coefficients on this arc.
         atmosphere: a density law from :mod:`satdrag_jax.atmosphere`.
+        lateral: static; ``False`` skips eq. (3.1) (its rates are zero when ``cn = 0``).
 
     Returns:
         ``dy/dtau`` (the ``tau`` component is 1).
@@ -90,6 +91,10 @@ def rates_tau(L, y, forces: Forces, atmosphere):
     dp = -2.0 * forces.eps * rho * sqrt_p * (cx + cyw * es) * v  # eq. (1.5)
     dk = -a * (2.0 * cx * (k + cos_l) + cyw * (-2.0 * q - sin_l + k2q2 * sin_l - two_kq * cos_l))
     dq = -a * (2.0 * cx * (q + sin_l) + cyw * (2.0 * k + cos_l + k2q2 * cos_l + two_kq * sin_l))
+    one = jnp.ones_like(p)
+    if not lateral:
+        zero = jnp.zeros_like(p)
+        return jnp.stack([dp, dk, dq, one, zero, zero, zero])
     # Lateral force, eq. (3.1); guarded so that cn = 0 never divides by sin(i) = 0.
     u = L + delta
     b = forces.eps * rho * cn * v2 / (sqrt_p * w)
@@ -99,7 +104,6 @@ def rates_tau(L, y, forces: Forces, atmosphere):
     safe_sin_i = jnp.where(lateral, sin_i, 1.0)
     dnode = jnp.where(lateral, b * jnp.sin(u) / safe_sin_i, 0.0)
     ddelta = -jnp.cos(inc) * dnode
-    one = jnp.ones_like(p)
     return jnp.stack([dp, dk, dq, one, di, dnode, ddelta])
 
 
@@ -109,13 +113,14 @@ def longitude_rate(L, y):
     return w * w / y[P] ** 1.5
 
 
-def rates_longitude(L, y, args):
+def rates_longitude(L, y, args, lateral: bool = True):
     """Right-hand sides ``dy/dL``: the exact system with ``L`` as independent variable.
 
     Args:
         L: in-plane longitude, rad.
         y: state vector.
         args: ``(forces, atmosphere)``.
+        lateral: static; see :func:`rates_tau`.
     """
     forces, atmosphere = args
-    return rates_tau(L, y, forces, atmosphere) / longitude_rate(L, y)
+    return rates_tau(L, y, forces, atmosphere, lateral) / longitude_rate(L, y)
