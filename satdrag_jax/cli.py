@@ -74,6 +74,7 @@ def _cmd_run(args):
     from .scenario import load_scenario
 
     sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    _setup_jax()  # only once the input is known to be good
     t0 = time.perf_counter()
     result = run(sc, model=args.model)
     wall = time.perf_counter() - t0
@@ -130,8 +131,6 @@ def main(argv=None) -> int:
     from .scenario import ScenarioError
 
     try:
-        if args.command in ("run",):
-            _setup_jax()
         return args.func(args)
     except ScenarioError as exc:
         print(f"satdrag: error: {exc}", file=sys.stderr)
