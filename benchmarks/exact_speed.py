@@ -26,13 +26,14 @@ from satdrag_jax import models  # noqa: E402
 
 
 def _time(fn, *args, repeats):
+    """Compile time (ahead-of-time lowering and compilation) and median run time, seconds."""
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
+    compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
+        jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t0)
     return compile_s, statistics.median(runs)
 

@@ -33,6 +33,7 @@ class Config(NamedTuple):
     rtol: float
     atol: float
     lateral: bool  # whether the lateral force (3.1) is on (cn != 0, or cn varies)
+    time_stop: bool  # whether stop.days is set (a time stop may then fall in a coast)
 
 
 class Params(NamedTuple):
@@ -84,6 +85,7 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
         rtol=float(v["solver.rtol"]),
         atol=float(v["solver.atol"]),
         lateral=v["vehicle.cn"] != 0.0,
+        time_stop="stop.days" in v,
     )
     values = {k: float(x) for k, x in v.items() if isinstance(x, float)}
     return config, values

@@ -168,10 +168,14 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
 
         # 1. Coast through the drag-free part; the time stop may fall inside it.
         dtau = kepler.time_between(L - sigma, x_a - sigma, y[P], e)
-        coast_stop = y[TAU] + dtau >= prm.tau_stop
-        theta_stop = kepler.true_anomaly_at(L - sigma, prm.tau_stop - y[TAU], y[P], e)
-        L_coast = jnp.where(coast_stop, theta_stop + sigma, x_a)
-        y_coast = y.at[TAU].set(jnp.where(coast_stop, prm.tau_stop, y[TAU] + dtau))
+        if config.time_stop:
+            coast_stop = y[TAU] + dtau >= prm.tau_stop
+            theta_stop = kepler.true_anomaly_at(L - sigma, prm.tau_stop - y[TAU], y[P], e)
+            L_coast = jnp.where(coast_stop, theta_stop + sigma, x_a)
+            y_coast = y.at[TAU].set(jnp.where(coast_stop, prm.tau_stop, y[TAU] + dtau))
+        else:  # no time stop: skip solving Kepler's equation on every pass
+            coast_stop = jnp.array(False)
+            L_coast, y_coast = x_a, y.at[TAU].add(dtau)
 
         # 2. The drag arc, in two halves meeting at perigee.
         f1 = forces(False)

@@ -158,14 +158,15 @@ def test_time_stop_inside_the_coast_is_exact():
     assert free.revolutions == pytest.approx(10.5, abs=1e-10 * 10.5)
 
 
-def test_circular_orbits_work():
+def test_circular_orbits_work(tmp_path):
     """e0 = 0 exactly (where sigma is undefined) and e decaying towards 0."""
-    sc = sd.load_scenario("paper-1", **{"orbit.e0": 0.0, "orbit.hp0_km": 200.0, "stop.e": 0.0,
-                                        "stop.days": 2.0})
+    text = sd.load_scenario("paper-1").to_toml().replace("e = 0.084685", "days = 2.0")
+    path = tmp_path / "circular.toml"
+    path.write_text(text)
+    sc = sd.load_scenario(path, **{"orbit.e0": 0.0, "orbit.hp0_km": 400.0})
+    assert "stop.e" not in sc.values
     r = sd.run(sc)
-    assert r.status_name == "stopped"
+    assert r.status_name == "stopped" and r.t_hours == pytest.approx(48.0, rel=1e-12)
     assert np.isfinite(r.e) and r.e < 1e-3 and r.drp_km < 0
-    sc = sd.load_scenario("paper-1", **{"orbit.e0": 0.002, "orbit.hp0_km": 180.0, "stop.e": 0.0,
-                                        "stop.days": 5.0})
-    r = sd.run(sc)
-    assert r.status_name in ("stopped", "reentered") and np.isfinite(r.t_hours)
+    r = sd.run(sd.load_scenario(sc, **{"orbit.e0": 0.002, "orbit.hp0_km": 180.0, "stop.days": 5.0}))
+    assert r.status_name in ("stopped", "reentered") and np.isfinite(r.t_hours) and r.drp_km < 0
