@@ -94,8 +94,6 @@ def test_rk4_order_is_four():
     forces = exact.Forces(*(jnp.float64(v) for v in (1e-2, 1.0, 0.3, 0.0)))
     args = (forces, Exponential(jnp.float64(20.0 / 6520.0)))
     y0 = jnp.array([9142 / 6520, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0])
-    f = jax.jit(lambda n: None, static_argnums=0)
-    del f
 
     def solve(n):
         return rk4_segment(exact.rates_longitude, -0.15, 0.25, y0, n, args).y
