@@ -3,6 +3,7 @@
     satdrag run NAME_OR_PATH [--model exact] [--set section.key=value ...] [--json]
     satdrag scenarios
     satdrag show NAME_OR_PATH
+    satdrag attitude NAME_OR_PATH [--set section.key=value ...] [--json] [--plot FILE.png]
 
 Bad input (an unknown key, a value out of range, a malformed file) prints one line naming the
 field, its value and what is allowed, and exits with status 2; never a traceback.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -106,6 +108,85 @@ def _cmd_show(args):
     return 0
 
 
+def _attitude_summary(rep):
+    from .attitude import REGIME_TEXT
+
+    lines = []
+    head = f"{rep['scenario']}: "
+    if rep["mode"] == "resonance":
+        head += f"resonance n = {rep['n']}, s = {rep['s']}"
+    else:
+        head += "no resonance"
+    b = "inf" if rep["b"] is None else f"{rep['b']:.6g}"
+    head += f"; kappa {rep['kappa']:.6g}, eps {rep['eps']:.6g} (b {b}), f {rep['f']:+d}"
+    lines.append(head)
+    lines.append(f"  drag law     Cx = {rep['cx0']:g} - {rep['c1']:g} cos 2 alpha; rate0 "
+                 f"{rep['rate0_rot_per_rev']:.6f} rot/rev, mean motion {rep['omega0']:.6f} /tau")
+    if rep["mode"] == "resonance":
+        regs = rep.get("stationary_regimes", [])
+        if regs:
+            text = ", ".join(
+                f"x = {math.degrees(r['x_rad']):+.2f} deg ({'centre' if r['stable'] else 'saddle'})"
+                for r in regs)
+        else:
+            text = "none"
+        lines.append(f"  stationary   {text}   [x = sigma - gamma0, (4.12)-(4.13)]")
+        lines.append(f"  start        gamma0 {rep['gamma0_deg']:.3f} deg, x0 {rep['x0_deg']:.3f} deg, "
+                     f"d gamma/d tau {rep['dgamma0']:.4g}")
+        regime = REGIME_TEXT[rep["regime"]]
+        if rep["centre_x_rad"] is not None:
+            regime += f" (x = {math.degrees(rep['centre_x_rad']):+.2f} deg)"
+        lines.append(f"  regime       {regime}   [averaged phase plane]")
+        lines.append(f"  exact        {REGIME_TEXT[rep['regime_exact']]} "
+                     f"({rep['turning_points_exact']} turning point(s) of d gamma/d tau)")
+        err = rep["max_error"]
+        lines.append(f"  exact - avg  max |gamma| {err['gamma_rad']:.3g} rad, |z| {err['z']:.3g}, "
+                     f"|q| {err['q']:.3g}, |dM| {err['dM_rad']:.3g} rad")
+        dm = rep["dM_end_rad"]
+        lines.append(f"  mean anomaly dM(end) exact {dm['exact']:.5g} rad, averaged "
+                     f"{dm['averaged']:.5g}, (4.11) {dm['formula_4_11']:.5g}")
+    else:
+        lines.append(f"  regime       {REGIME_TEXT[rep['regime']]}: averaged dz/dtau = 0; exact "
+                     f"max |z - z0| = {rep['max_dz']:.3g} (kappa = {rep['kappa']:.3g})")
+    lines.append(f"  span         {rep['revolutions']} revolutions, kappa tau {rep['kappa_tau_end']:.3f}, "
+                 f"{rep['t_hours']:.2f} h; e {rep['e_end']:.6f}, perigee change "
+                 f"{rep['drp_km']:+.3f} km; {rep['status']}")
+    lines.append(f"  wall         {rep['wall_s']:.2f} s")
+    return "\n".join(lines)
+
+
+def _cmd_attitude(args):
+    from .scenario import ScenarioError, load_scenario
+
+    sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    if args.plot is not None:
+        folder = os.path.dirname(os.path.abspath(args.plot))
+        if not args.plot.lower().endswith(".png"):
+            raise ScenarioError(f"--plot {args.plot!r}: must be a .png file")
+        if not os.path.isdir(folder):
+            raise ScenarioError(f"--plot {args.plot!r}: no such directory {folder!r}")
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise ScenarioError("--plot: needs matplotlib (pip install 'satdrag_jax[plot]')") from None
+    _setup_jax()
+    from .attitude import plot_phase_plane, run_attitude
+
+    run = run_attitude(sc)
+    if args.plot is not None:
+        try:
+            plot_phase_plane(run, args.plot)
+        except OSError as exc:
+            raise ScenarioError(f"--plot {args.plot!r}: cannot write ({exc})") from None
+    if args.json:
+        print(json.dumps(run.report))
+    else:
+        print(_attitude_summary(run.report))
+        if args.plot is not None:
+            print(f"  plot         {args.plot}")
+    return 0 if run.report["status"] == "ok" else 1
+
+
 def build_parser():
     from .models import MODELS
 
@@ -122,6 +203,12 @@ def build_parser():
     p = sub.add_parser("show", help="print a scenario as TOML")
     p.add_argument("scenario")
     p.set_defaults(func=_cmd_show)
+    p = sub.add_parser("attitude", help="motion about the centre of mass (section 4)")
+    p.add_argument("scenario", help="built-in name or TOML path with an [attitude] section")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the phase plane (gamma, d gamma/d tau)")
+    p.set_defaults(func=_cmd_attitude)
     return parser
 
 

@@ -1,7 +1,8 @@
 """The scenario file (TOML): parse, validate, and the built-in paper scenarios.
 
 A scenario is the project's public contract: one TOML file with the sections ``[orbit]``,
-``[atmosphere]``, ``[vehicle]``, ``[stop]`` and optionally ``[solver]``, units in the key names.
+``[atmosphere]``, ``[vehicle]``, ``[stop]`` and optionally ``[solver]`` and ``[attitude]`` (motion
+about the centre of mass, section 4), units in the key names.
 :func:`load_scenario` reads a built-in name or a path, applies overrides given as dotted keys
 (``"atmosphere.H_km"``) and returns an immutable, validated :class:`Scenario`.
 
@@ -13,11 +14,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
+
+import tomllib
 
 from .constants import R_E_KM
 
@@ -123,7 +126,37 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "max_revolutions": _Field(int, 200000, check=_range(1, None), doc="step limit"),
         "cutoff": _Field(float, 40.0, check=_range(5.0, 700.0),
                          doc="drag arc ends where density/perigee density < exp(-cutoff)"),
+        "quadrature_nodes": _Field(int, 16, check=_range(4, 256),
+                                   doc="Gauss-Legendre nodes per half-revolution (averaged model)"),
+        "averaged_rtol": _Field(float, 1e-8, check=_range(1e-14, 1e-3),
+                                doc="relative tolerance of the averaged models' solver "
+                                "(absolute: 1e-3 of it)"),
+        "analytic_order": _Field(int, 2, check=_range(1, 2),
+                                 doc="closed forms: 2 = (1.23)/(1.26), 1 = El'iasberg's first order"),
     },
+}
+
+# [attitude]: motion about the centre of mass, section 4 (used by `satdrag attitude`). It is
+# optional: its defaults apply only where the section is given, so a scenario without it has
+# exactly the keys it had before.
+OPTIONAL_SECTIONS = ("attitude",)
+ATTITUDE_STRENGTH_KEYS = ("attitude.kappa", "attitude.b")
+SCHEMA["attitude"] = {
+    "kappa": _Field(float, check=_range(0.0, 1.0, lo_open=True, hi_open=True),
+                    doc="moment parameter kappa = sqrt(eps b), eq. (4.1); or give b"),
+    "b": _Field(float, check=_POS, doc="moment coefficient b = r1 m f F sqrt(S) / J, eq. (4.1)"),
+    "f": _Field(int, 1, check=_choice((-1, 1)), doc="f = sign F, restoring-moment sign (4.1)"),
+    "cx0": _Field(float, 1.0, check=_POS, doc="drag law Cx = cx0 - c1 cos(2 alpha)"),
+    "c1": _Field(float, 0.0, check=_NONNEG, doc="drag law Cx = cx0 - c1 cos(2 alpha), c1 < cx0"),
+    "phi0_deg": _Field(float, 0.0, doc="initial axis angle phi from sigma's reference, deg"),
+    "rate0_rot_per_rev": _Field(float, required=True,
+                                doc="initial dphi/dtau over the mean motion, rotations/rev"),
+    "n": _Field(int, check=_range(1, None), doc="resonance Omega = n omega / s (omit: none)"),
+    "s": _Field(int, check=_range(1, None), doc="resonance Omega = n omega / s (omit: none)"),
+    "span_kappa_tau": _Field(float, 10.0, check=_range(0.0, 1000.0, lo_open=True),
+                             doc="run length kappa * tau (tau ~ 1/kappa)"),
+    "steps_per_rev": _Field(int, 512, check=_even_at_least(64),
+                            doc="RK4 steps per revolution, exact coupled system"),
 }
 
 TOP_LEVEL = {"name"}
@@ -178,7 +211,7 @@ class Scenario:
     def get(self, key: str, default=None):
         return self.values.get(key, default)
 
-    def replace(self, **overrides) -> "Scenario":
+    def replace(self, **overrides) -> Scenario:
         """A new scenario with dotted-key overrides applied (``**{"atmosphere.H_km": 25.0}``)."""
         return _build(self.name, _nested(self.values), overrides)
 
@@ -221,6 +254,7 @@ def _normalise_override_key(key: str) -> str:
 
 def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> Scenario:
     flat: dict[str, Any] = {}
+    given: set[str] = set()  # sections present in the file or the overrides
     for section, content in data.items():
         if section in TOP_LEVEL:
             continue
@@ -230,6 +264,7 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
             )
         if not isinstance(content, Mapping):
             raise ScenarioError(f"{section} = {_fmt(content)}: must be a table [{section}]")
+        given.add(section)
         for k, v in content.items():
             key = f"{section}.{k}"
             if k not in SCHEMA[section]:
@@ -243,8 +278,9 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
         if section not in SCHEMA or k not in SCHEMA[section]:
             known = ", ".join(f"{s}.{f}" for s in SCHEMA for f in SCHEMA[s])
             raise ScenarioError(f"{key}: unknown key; allowed: {known}")
+        given.add(section)
         # Setting one member of an exclusive group replaces the others.
-        for group in (SIZE_KEYS, EPS_FACTORS + ("vehicle.eps",)):
+        for group in (SIZE_KEYS, EPS_FACTORS + ("vehicle.eps",), ATTITUDE_STRENGTH_KEYS):
             if key in group:
                 for other in group:
                     if other != key and not (key in EPS_FACTORS and other in EPS_FACTORS):
@@ -253,6 +289,8 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
 
     values: dict[str, Any] = {}
     for section, fields in SCHEMA.items():
+        if section in OPTIONAL_SECTIONS and section not in given:
+            continue  # its defaults apply only where the section is given
         for k, field in fields.items():
             key = f"{section}.{k}"
             if key in flat:
@@ -270,6 +308,7 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
             values[key] = v
 
     _check_groups(values)
+    _check_attitude(values)
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string")
     return Scenario(name=name, values=MappingProxyType(values))
@@ -324,6 +363,38 @@ def _check_groups(values: dict[str, Any]) -> None:
             )
 
 
+def _check_attitude(values: dict[str, Any]) -> None:
+    if not any(k.startswith("attitude.") for k in values):
+        return
+    strength = [k for k in ATTITUDE_STRENGTH_KEYS if k in values]
+    if len(strength) != 1:
+        raise ScenarioError(
+            f"attitude: {'none' if not strength else ', '.join(strength)} given; exactly one of "
+            "attitude.kappa, attitude.b is required (kappa^2 = eps b, eq. (4.1))"
+        )
+    if "attitude.b" in values and values.get("vehicle.eps", 1.0) == 0.0:
+        raise ScenarioError(
+            f"attitude.b = {values['attitude.b']!r}: needs vehicle.eps > 0 (kappa = sqrt(eps b)); "
+            "give attitude.kappa for eps = 0"
+        )
+    if values["attitude.c1"] >= values["attitude.cx0"]:
+        raise ScenarioError(
+            f"attitude.c1 = {values['attitude.c1']!r}: must be below attitude.cx0 = "
+            f"{values['attitude.cx0']!r} (Cx0 > C1 >= 0, so that Cx > 0)"
+        )
+    ns = [k for k in ("attitude.n", "attitude.s") if k in values]
+    if len(ns) == 1:
+        raise ScenarioError(
+            f"{ns[0]} = {values[ns[0]]!r}: give both attitude.n and attitude.s (a resonance "
+            "Omega = n omega / s) or neither (non-resonant rotation)"
+        )
+    if ns and math.gcd(values["attitude.n"], values["attitude.s"]) != 1:
+        raise ScenarioError(
+            f"attitude.n = {values['attitude.n']!r}, attitude.s = {values['attitude.s']!r}: "
+            "must be coprime"
+        )
+
+
 def perigee_radius_km(values: Mapping[str, Any]) -> float:
     """Initial perigee radius (km) from whichever of p0_km, rp0_km, hp0_km is set."""
     if "orbit.p0_km" in values:
@@ -344,7 +415,7 @@ def builtin_text(name: str) -> str:
     return (resources.files("satdrag_jax") / "scenarios" / f"{name}.toml").read_text()
 
 
-def load_scenario(name_or_path: "str | Path | Scenario", **overrides) -> Scenario:
+def load_scenario(name_or_path: str | Path | Scenario, **overrides) -> Scenario:
     """Load a built-in scenario by name or a TOML file by path, validate it, apply overrides.
 
     Args:
