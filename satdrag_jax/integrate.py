@@ -9,7 +9,8 @@ accuracy), and the endpoint is differentiated by the implicit-function theorem.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,7 @@ def rk4_step(f: Callable, x, y, h, args):
     return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
 
-def locate_event(step: Callable, g: Callable, y0, h):
+def locate_event(step: Callable, g: Callable, y0, h, iterations: int = _REFINE_ITERATIONS):
     """The fraction of a step at which ``g`` crosses zero, and the state there.
 
     ``step(y0, s)`` advances ``y0`` by ``s`` (``0 <= s <= h``); ``g(step(y0, 0)) > 0 >=
@@ -75,7 +76,7 @@ def locate_event(step: Callable, g: Callable, y0, h):
         return new_a, new_ga, new_b, new_gb, new_side
 
     a, ga, b, gb, _ = lax.fori_loop(
-        0, _REFINE_ITERATIONS, body, (jnp.zeros_like(h), g0, h, g1, jnp.array(0))
+        0, iterations, body, (jnp.zeros_like(h), g0, h, g1, jnp.array(0))
     )
     a, ga, b, gb = (lax.stop_gradient(v) for v in (a, ga, b, gb))
     s_c = jnp.where(jnp.abs(ga) < jnp.abs(gb), a, b)
@@ -175,3 +176,170 @@ def adaptive_segment(
     if event is not None and sol.event_mask is not None:
         hit = jnp.asarray(sol.event_mask).reshape(()) & nonempty
     return Segment(x_end, y_end, hit)
+
+
+# Dormand & Prince (1980) RK5(4)7M: fifth-order solution, fourth-order embedded estimate.
+_DP5_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
+_DP5_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+)
+_DP5_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0)
+_DP5_E = (  # b - b_hat: the local error estimate
+    35 / 384 - 5179 / 57600, 0.0, 500 / 1113 - 7571 / 16695, 125 / 192 - 393 / 640,
+    -2187 / 6784 + 92097 / 339200, 11 / 84 - 187 / 2100, -1 / 40,
+)
+
+
+def dopri5_step(f: Callable, x, y, h, args, k1=None):
+    """One Dormand-Prince 5(4) step: ``(y_new, error_estimate, f(x + h, y_new))``.
+
+    ``k1 = f(x, y)`` may be passed in (first same as last: the previous step's last stage).
+    """
+    ks = [f(x, y, args) if k1 is None else k1]
+    for c, row in zip(_DP5_C[1:], _DP5_A[1:]):
+        yi = y
+        for a, k in zip(row, ks):
+            if a != 0.0:
+                yi = yi + (h * a) * k
+        ks.append(f(x + c * h, yi, args))
+    # The seventh stage is evaluated at the fifth-order solution itself (b = a[6]).
+    y_new = y + h * sum(b * k for b, k in zip(_DP5_B, ks) if b != 0.0)
+    err = h * sum(e * k for e, k in zip(_DP5_E, ks) if e != 0.0)
+    return y_new, err, ks[-1]
+
+
+class AdaptiveSolution(NamedTuple):
+    """Outcome of :func:`solve_adaptive`.
+
+    Attributes:
+        x: where the integration ended (the event, ``x1``, or where it gave up).
+        y: state there.
+        hit: whether the event stopped it.
+        finished: whether it ended at the event or at ``x1`` (false: step limit or a
+            non-finite state).
+        steps: accepted steps.
+        samples: states at the requested sample points (NaN past the end), or ``None``.
+    """
+
+    x: jnp.ndarray
+    y: jnp.ndarray
+    hit: jnp.ndarray
+    finished: jnp.ndarray
+    steps: jnp.ndarray
+    samples: jnp.ndarray | None
+
+
+def solve_adaptive(
+    f: Callable, x0, x1, y0, args, event: Callable, h0, rtol=1e-9, atol=1e-12,
+    max_steps: int = 10000, samples=None, refine_iterations: int = 6,
+) -> AdaptiveSolution:
+    """Integrate ``dy/dx = f`` with adaptive Dormand-Prince 5(4) steps until ``event <= 0`` or ``x1``.
+
+    The step size follows the usual controller (safety 0.9, exponent 1/5, growth within
+    [0.2, 5]) on the RMS norm of the error scaled by ``atol + rtol |y|``. The step sizes are
+    held constant under differentiation (the derivative is that of the discrete scheme on its
+    grid). The event is checked after each accepted step and located inside that step by
+    :func:`locate_event` (re-stepped from the step start), so the end point has the
+    accuracy of one step and the implicit-function derivative. Steps are shortened to land
+    exactly on the sample points, where the state is recorded.
+
+    Args:
+        f: right-hand side ``f(x, y, args)``.
+        x0, x1: span (``x1 > x0``; ``x1`` may be very large when only the event ends it).
+        y0: initial state.
+        args: passed to ``f``.
+        event: ``g(y)``, positive while the integration goes on.
+        h0: first trial step.
+        rtol, atol: tolerances.
+        max_steps: static bound on attempted steps.
+        samples: optional increasing 1-D array of sample points in ``[x0, x1]``.
+        refine_iterations: static; regula-falsi iterations locating the event before the
+            final Newton step (the event is smooth across one step, so few are needed).
+
+    Returns:
+        :class:`AdaptiveSolution`.
+    """
+    n_samples = 0 if samples is None else samples.shape[0]
+    sample_pts = jnp.full((1,), jnp.inf) if samples is None else jnp.concatenate([samples, jnp.full((1,), jnp.inf)])
+    sample_out = jnp.full((max(n_samples, 1), y0.shape[0]), jnp.nan)
+    x_dtype = jnp.result_type(float)
+
+    class C(NamedTuple):
+        x: jnp.ndarray
+        y: jnp.ndarray
+        k: jnp.ndarray  # f(x, y)
+        h: jnp.ndarray
+        x_prev: jnp.ndarray
+        y_prev: jnp.ndarray
+        h_prev: jnp.ndarray
+        n: jnp.ndarray
+        accepted: jnp.ndarray
+        hit: jnp.ndarray
+        done: jnp.ndarray
+        bad: jnp.ndarray
+        j: jnp.ndarray
+        out: jnp.ndarray
+
+    # A sample at x0 is the initial state.
+    j0 = jnp.array(0)
+    out0 = sample_out
+    if n_samples:
+        at_start = sample_pts[0] <= x0
+        out0 = jnp.where(at_start, sample_out.at[0].set(y0), sample_out)
+        j0 = jnp.where(at_start, 1, 0)
+    x0 = jnp.asarray(x0, x_dtype)
+    start_hit = event(y0) <= 0.0
+    init = C(x0, y0, f(x0, y0, args), jnp.asarray(h0, x_dtype), x0, y0, jnp.asarray(h0, x_dtype), jnp.array(0),
+             jnp.array(0), start_hit, start_hit, jnp.array(False), j0, out0)
+
+    def body(c: C) -> C:
+        target = jnp.minimum(x1, sample_pts[c.j])
+        h_try = jnp.minimum(c.h, target - c.x)
+        clamped = h_try < c.h
+        y_new, err, k_new = dopri5_step(f, c.x, c.y, h_try, args, c.k)
+        scale = atol + rtol * jnp.maximum(jnp.abs(c.y), jnp.abs(y_new))
+        norm = jnp.sqrt(jnp.mean((err / scale) ** 2))
+        finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(norm)
+        accept = (norm <= 1.0) & finite
+        factor = jnp.where(norm > 0.0, 0.9 * jnp.where(norm > 0.0, norm, 1.0) ** -0.2, 5.0)
+        factor = jnp.where(finite, jnp.clip(factor, 0.2, 5.0), 0.2)
+        h_next = lax.stop_gradient(jnp.where(accept & clamped, jnp.maximum(c.h, h_try * factor), h_try * factor))
+        x_new = jnp.where(h_try == target - c.x, target, c.x + h_try)  # land exactly on targets
+        hit = accept & (event(y_new) <= 0.0)
+        landed = accept & ~hit & (x_new == sample_pts[c.j])
+        out = c.out
+        if n_samples:
+            out = jnp.where(landed, out.at[jnp.minimum(c.j, n_samples - 1)].set(y_new), out)
+        n = c.n + 1
+        ended = accept & ~hit & (x_new >= x1)
+        # A non-finite trial step is retried smaller; a state that stays non-finite ends the run.
+        bad = ~finite & (h_try * 0.2 <= 1e-14 * jnp.maximum(jnp.abs(c.x), 1.0))
+        return C(
+            x=jnp.where(accept, x_new, c.x), y=jnp.where(accept, y_new, c.y),
+            k=jnp.where(accept, k_new, c.k), h=h_next,
+            x_prev=jnp.where(accept, c.x, c.x_prev), y_prev=jnp.where(accept, c.y, c.y_prev),
+            h_prev=jnp.where(accept, h_try, c.h_prev), n=n, accepted=c.accepted + accept,
+            hit=hit, done=hit | ended | bad | (n >= max_steps), bad=bad,
+            j=c.j + landed, out=out,
+        )
+
+    c = lax.while_loop(lambda c: ~c.done, body, init)
+
+    def refine(_):
+        k_prev = f(c.x_prev, c.y_prev, args)
+        s, y = locate_event(lambda yy, s: dopri5_step(f, c.x_prev, yy, s, args, k_prev)[0], event,
+                            c.y_prev, c.h_prev, iterations=refine_iterations)
+        return c.x_prev + s, y
+
+    def keep(_):
+        return c.x, c.y
+
+    x_end, y_end = lax.cond(c.hit & ~start_hit, refine, keep, None)
+    finished = (c.hit | (c.x >= x1)) & ~c.bad
+    return AdaptiveSolution(x_end, y_end, c.hit, finished, c.accepted, c.out if n_samples else None)

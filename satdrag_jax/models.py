@@ -1,5 +1,19 @@
 """The public entry points: run, run_batch and as_function, and the Result they return.
 
+Four models answer the same scenario:
+
+- ``"exact"``: the equations (1.5)-(1.8), (3.1) integrated revolution by revolution
+  (:mod:`satdrag_jax.propagate`);
+- ``"averaged"``: the first-approximation averaged system, its right-hand sides the exact
+  ones averaged over a revolution by Gauss-Legendre quadrature (:mod:`.dynamics.averaged`),
+  integrated on the slow time scale (:mod:`satdrag_jax.slow`): any eccentricity, density law,
+  lift control and lateral force;
+- ``"laplace"``: the paper's asymptotic averaged system (1.16)-(1.19), (2.2)-(2.4), (3.2)
+  (:mod:`.dynamics.laplace`), valid for large ``lambda p``; :attr:`Result.in_validity` says
+  whether the run stayed where it holds;
+- ``"analytic"``: the closed forms (1.23)-(1.26), (2.7)-(2.8), (3.3) (:mod:`satdrag_jax.analytic`),
+  for the scenarios they cover (a stop at ``stop.e``); others are refused with a message.
+
 Every model maps (static config, float values keyed by scenario keys) to a :class:`Result`
 inside one ``jax.jit``. Compiled functions are cached per static configuration, so changing
 only parameter values never recompiles.
@@ -9,7 +23,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any, Callable, Mapping, NamedTuple, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,13 +35,15 @@ from .constants import R_E_KM, tau_to_hours
 from .params import Config, Params, build, split
 from .scenario import EPS_FACTORS, SCHEMA, SIZE_KEYS, Scenario, ScenarioError, perigee_radius_km
 
-MODELS = ("exact",)
+MODELS = ("exact", "averaged", "laplace", "analytic")
+#: Samples of the history of the averaged models when ``history=True`` (evenly spaced in time).
+SLOW_HISTORY_SAMPLES = 400
 RAD_TO_DEG = 180.0 / math.pi
 STATUS_NAMES = _prop.STATUS_NAMES
 
 RESULT_FIELDS = (
     "status", "revolutions", "t_hours", "e", "p_km", "rp_km", "drp_km", "hp_km", "sigma_deg",
-    "i_deg", "node_deg", "omega_deg",
+    "i_deg", "node_deg", "omega_deg", "lambda_p_min", "in_validity",
 )
 HISTORY_FIELDS = ("t_hours", "p_km", "e", "sigma_deg", "i_deg", "node_deg", "omega_deg", "rp_km", "hp_km")
 
@@ -48,8 +65,14 @@ class Result(NamedTuple):
         i_deg: inclination, deg.
         node_deg: longitude of the ascending node, deg.
         omega_deg: argument of perigee from the node, deg.
-        history: ``None``, or a dict of arrays (``HISTORY_FIELDS``) sampled once per
-            revolution; unused rows are NaN.
+        lambda_p_min: the smallest ``lambda p = e p r1 / H(r_pi)`` at the start and the end of
+            the run: the large parameter of the Laplace asymptotics (1.15).
+        in_validity: whether the model was used inside its domain of validity: always true for
+            "exact" and "averaged"; for "laplace" and "analytic", ``lambda_p_min >=`` the
+            threshold of :data:`satdrag_jax.dynamics.laplace.VALID_LAMBDA_P_BY_CONTROL`
+            (where the asymptotic rates are within 1e-2 of the numerical average).
+        history: ``None``, or a dict of arrays (``HISTORY_FIELDS``): for "exact" sampled once
+            per revolution, for the averaged models at evenly spaced times; unused rows are NaN.
     """
 
     status: Any
@@ -64,6 +87,8 @@ class Result(NamedTuple):
     i_deg: Any
     node_deg: Any
     omega_deg: Any
+    lambda_p_min: Any = float("nan")
+    in_validity: Any = True
     history: Any = None
 
     @property
@@ -79,61 +104,195 @@ class Result(NamedTuple):
         out = {}
         for name in RESULT_FIELDS:
             v = np.asarray(getattr(self, name))
-            out[name] = v.tolist() if v.ndim else (int(v) if name == "status" else float(v))
+            if v.ndim:
+                out[name] = v.tolist()
+            elif name == "status":
+                out[name] = int(v)
+            elif name == "in_validity":
+                out[name] = bool(v)
+            else:
+                out[name] = float(v)
         out["status"] = self.status_name if np.ndim(self.status) == 0 else self.status_name.tolist()
         return out
 
 
-def _final_to_result(final: _prop.Final, prm: Params) -> Result:
-    from .dynamics.exact import DELTA, INC, NODE, P, TAU, eccentricity
+def _lambda_p(y, prm: Params):
+    """``lambda p = e p / h(r_pi)``: the large parameter of the Laplace asymptotics (1.13)."""
+    from .dynamics.exact import P, eccentricity
 
-    y = final.y
-    r1 = prm.r1_km
     e = eccentricity(y)
-    rp_km = y[P] / (1.0 + e) * r1
+    rp = y[P] / (1.0 + e)
+    return e * y[P] / prm.atmosphere.scale_height(rp)
+
+
+def _history_dict(h, r1):
+    """Rows ``tau, p, e, sigma, i, node, omega, rp`` (nondimensional) to named arrays."""
+    return {
+        "t_hours": tau_to_hours(h[:, 0], r1), "p_km": h[:, 1] * r1, "e": h[:, 2],
+        "sigma_deg": h[:, 3] * RAD_TO_DEG, "i_deg": h[:, 4] * RAD_TO_DEG,
+        "node_deg": h[:, 5] * RAD_TO_DEG, "omega_deg": h[:, 6] * RAD_TO_DEG,
+        "rp_km": h[:, 7] * r1, "hp_km": h[:, 7] * r1 - R_E_KM,
+    }
+
+
+def _result(prm: Params, status, revolutions, tau, e, p, sigma, inc, node, omega, lambda_p_min,
+            in_validity, history=None) -> Result:
+    """A :class:`Result` in km, hours and degrees from nondimensional end values."""
+    r1 = prm.r1_km
+    rp_km = p / (1.0 + e) * r1
     rp0_km = prm.p0 / (1.0 + prm.e0) * r1
-    theta = final.L - final.sigma
-    ok = final.status != _prop.INVALID
-    nan = jnp.nan
+    ok = status != _prop.INVALID
 
     def masked(x):
-        return jnp.where(ok, x, nan)
+        return jnp.where(ok, x, jnp.nan)
 
-    history = None
-    if final.history is not None:
-        h = final.history
-        history = {
-            "t_hours": tau_to_hours(h[:, 0], r1), "p_km": h[:, 1] * r1, "e": h[:, 2],
-            "sigma_deg": h[:, 3] * RAD_TO_DEG, "i_deg": h[:, 4] * RAD_TO_DEG,
-            "node_deg": h[:, 5] * RAD_TO_DEG, "omega_deg": h[:, 6] * RAD_TO_DEG,
-            "rp_km": h[:, 7] * r1, "hp_km": h[:, 7] * r1 - R_E_KM,
-        }
     return Result(
-        status=final.status,
-        revolutions=masked((theta - prm.theta0) / (2.0 * jnp.pi)),
-        t_hours=masked(tau_to_hours(y[TAU], r1)),
+        status=status,
+        revolutions=masked(revolutions),
+        t_hours=masked(tau_to_hours(tau, r1)),
         e=masked(e),
-        p_km=masked(y[P] * r1),
+        p_km=masked(p * r1),
         rp_km=masked(rp_km),
         drp_km=masked(rp_km - rp0_km),
         hp_km=masked(rp_km - R_E_KM),
-        sigma_deg=masked(final.sigma * RAD_TO_DEG),
-        i_deg=masked(y[INC] * RAD_TO_DEG),
-        node_deg=masked(y[NODE] * RAD_TO_DEG),
-        omega_deg=masked((final.sigma + y[DELTA]) * RAD_TO_DEG),
+        sigma_deg=masked(sigma * RAD_TO_DEG),
+        i_deg=masked(inc * RAD_TO_DEG),
+        node_deg=masked(node * RAD_TO_DEG),
+        omega_deg=masked(omega * RAD_TO_DEG),
+        lambda_p_min=masked(lambda_p_min),
+        in_validity=ok & in_validity,
         history=history,
     )
 
 
-def _solve(values: Mapping[str, Any], config: Config, model: str, history: int) -> Result:
-    """Pure function: one trajectory of ``model`` from float values (traceable)."""
+def _initial_y(prm: Params):
+    return _prop.initial_state(prm)[0]
+
+
+def _final_to_result(final: _prop.Final, prm: Params) -> Result:
+    from .dynamics.exact import DELTA, INC, NODE, TAU, P, eccentricity
+
+    y = final.y
+    history = None if final.history is None else _history_dict(final.history, prm.r1_km)
+    lp = jnp.minimum(_lambda_p(_initial_y(prm), prm), _lambda_p(y, prm))
+    return _result(
+        prm, final.status, (final.L - final.sigma - prm.theta0) / (2.0 * jnp.pi), y[TAU],
+        eccentricity(y), y[P], final.sigma, y[INC], y[NODE], final.sigma + y[DELTA], lp,
+        jnp.array(True), history,
+    )
+
+
+def _slow_to_result(final, prm: Params, config: Config, model: str) -> Result:
+    from .dynamics.exact import DELTA, INC, NODE, TAU, P, eccentricity
+
+    y = final.y
+    lp = jnp.minimum(_lambda_p(_initial_y(prm), prm), _lambda_p(y, prm))
+    if model == "averaged":
+        inside = jnp.array(True)
+    else:
+        from .dynamics import laplace
+
+        inside = lp >= laplace.VALID_LAMBDA_P_BY_CONTROL[config.control]
+    history = None if final.samples is None else _history_dict(final.samples, prm.r1_km)
+    return _result(
+        prm, final.status, final.revolutions, y[TAU], eccentricity(y), y[P], final.sigma,
+        y[INC], y[NODE], final.sigma + y[DELTA], lp, inside, history,
+    )
+
+
+def analytic_coverage(scenario: Scenario) -> str | None:
+    """Why the closed forms do not cover a scenario, or ``None`` when they do."""
+    v = scenario.values
+    if "stop.e" not in v:
+        return ("model 'analytic': the closed forms give the state as a function of e; the "
+                "scenario needs stop.e")
+    for key in ("stop.days", "stop.perigee_altitude_km"):
+        if key in v:
+            return f"model 'analytic': {key} is not covered (the closed forms stop at stop.e only)"
+    if v["atmosphere.model"] != "exponential":
+        return "model 'analytic': the closed forms assume the exponential atmosphere (1.3)"
+    if v["vehicle.cx"] <= 0.0:
+        return "model 'analytic': vehicle.cx must be positive (the closed forms use e as the variable)"
+    if v["vehicle.control"] == "perigee-lower":
+        return ("model 'analytic': no closed form for the perigee-lowering control (2.9); use "
+                "'averaged' or 'exact'")
+    if v["vehicle.control"] != "none" and v["vehicle.cn"] != 0.0:
+        return "model 'analytic': the lift control together with a lateral force is not covered"
+    if v["orbit.theta0_deg"] != 0.0:
+        return "model 'analytic': the closed forms start at perigee (orbit.theta0_deg = 0)"
+    return None
+
+
+def _analytic(prm: Params, config: Config) -> Result:
+    """The closed forms at ``e = stop.e`` (:func:`analytic_coverage` has accepted the scenario)."""
+    from . import analytic as an
+    from .dynamics import laplace
+
+    e0, e, h = prm.e0, prm.e_stop, prm.atmosphere.h
+    rp0 = prm.p0 / (1.0 + e0)
+    rho0 = prm.atmosphere.density(rp0)
+    first = config.analytic_order == 1
+    if config.control == "perigee-raise":
+        rp = an.perigee_radius_lift(e, e0, rp0, h, prm.cx, prm.c1)
+        tau = an.duration_lift(e, e0, rp0, rho0, h, prm.eps, prm.cx, prm.c1)
+        sigma = prm.sigma0  # (2.4)
+    else:
+        rp = an.perigee_radius(e, e0, rp0, h, first_order=first)
+        tau = an.duration(e, e0, rp0, rho0, h, prm.eps, prm.cx, first_order=first)
+        sigma = an.apsidal_angle(e, e0, prm.sigma0, rp0, h, prm.cx, prm.cy)  # (1.24)
+    omega0 = prm.sigma0
+    if config.lateral:  # (3.3)
+        inc = an.lateral_inclination(e, e0, prm.i0, omega0, rp0, h, prm.cx, prm.cn)
+        omega = an.lateral_argument_of_perigee(e, e0, prm.i0, omega0, rp0, h, prm.cx, prm.cn)
+        node = an.lateral_node(e, e0, prm.i0, omega0, prm.node0, rp0, h, prm.cx, prm.cn)
+        # Continuous omega near its start value; sigma, the in-plane apsidal angle, stays.
+        omega = omega + 2.0 * jnp.pi * jnp.round((omega0 - omega) / (2.0 * jnp.pi))
+    else:
+        inc, node, omega = prm.i0, prm.node0, sigma
+    p = rp * (1.0 + e)
+    lp_start = e0 * prm.p0 / h
+    lp_end = e * p / h
+    lp = jnp.minimum(lp_start, lp_end)
+    status = jnp.where(prm.valid, _prop.STOPPED, _prop.INVALID)
+    status = jnp.where((status == _prop.STOPPED) & (rp <= prm.r_earth), _prop.REENTERED, status)
+    return _result(prm, status, jnp.nan, tau, e, p, sigma, inc, node, omega, lp,
+                   lp >= laplace.VALID_LAMBDA_P_BY_CONTROL[config.control])
+
+
+def _solve(values: Mapping[str, Any], config: Config, model: str, history: int,
+           sample_tau=None) -> Result:
+    """Pure function: one trajectory of ``model`` from float values (traceable).
+
+    ``history``: for "exact" the number of revolutions to record; for the averaged models the
+    number of samples evenly spaced over ``[0, sample_tau]`` (``sample_tau`` then a scalar end
+    time); or ``sample_tau`` an array of sample times (tau).
+    """
     prm = build(values, config)
     if model == "exact":
         return _final_to_result(_prop.propagate(prm, config, history=history), prm)
+    if model in ("averaged", "laplace"):
+        from . import slow
+
+        if model == "averaged":
+            rates = slow.averaged_rates(config, prm, config.quadrature_nodes)
+        else:
+            from .dynamics import laplace
+
+            def rates(y):
+                return laplace.rates(y, prm, config.control, config.lateral)
+        ts = None
+        if sample_tau is not None:
+            ts = jnp.asarray(sample_tau)
+            if history and ts.ndim == 0:
+                ts = jnp.linspace(0.0, ts, history)
+        final = slow.propagate(prm, config, rates, sample_tau=ts)
+        return _slow_to_result(final, prm, config, model)
+    if model == "analytic":
+        return _analytic(prm, config)
     raise ScenarioError(f"model = {model!r}: must be one of " + ", ".join(repr(m) for m in MODELS))
 
 
-def _check_model(model: str) -> None:
+def _check_model(model: str, scenario: Scenario | None = None) -> None:
     if not jax.config.jax_enable_x64:
         raise RuntimeError(
             "satdrag_jax computes in float64 and will not silently fall back to float32: call "
@@ -141,11 +300,20 @@ def _check_model(model: str) -> None:
         )
     if model not in MODELS:
         raise ScenarioError(f"model = {model!r}: must be one of " + ", ".join(repr(m) for m in MODELS))
+    if model == "analytic" and scenario is not None:
+        why = analytic_coverage(scenario)
+        if why is not None:
+            raise ScenarioError(why)
 
 
 @functools.lru_cache(maxsize=64)
 def _jitted(config: Config, model: str, history: int) -> Callable:
     return jax.jit(lambda values: _solve(values, config, model, history))
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted_sampled(config: Config, model: str, n: int) -> Callable:
+    return jax.jit(lambda values, tau: _solve(values, config, model, n, tau))
 
 
 @functools.lru_cache(maxsize=64)
@@ -164,20 +332,33 @@ def run(scenario: Scenario | str, model: str = "exact", history: bool | int = Fa
 
     Args:
         scenario: a :class:`Scenario` or a built-in name / path (see ``load_scenario``).
-        model: ``"exact"`` (eqs. 1.5-1.8, 3.1).
-        history: ``True`` to sample the state once per revolution (up to
-            ``solver.max_revolutions``), or the number of revolutions to keep.
+        model: one of :data:`MODELS` (see the module docstring).
+        history: ``True`` to record the state along the run, or a number of rows: for
+            "exact" once per revolution (up to ``solver.max_revolutions``), for "averaged" and
+            "laplace" at evenly spaced times (:data:`SLOW_HISTORY_SAMPLES` by default; the
+            run is then solved twice, once for its end time). "analytic" has no history.
 
     Returns:
         :class:`Result` of NumPy scalars.
     """
+    from .constants import hours_to_tau
     from .scenario import load_scenario
 
-    _check_model(model)
     sc = load_scenario(scenario)
+    _check_model(model, sc)
     config, values = split(sc)
+    if history and model in ("averaged", "laplace"):
+        n = SLOW_HISTORY_SAMPLES if history is True else int(history)
+        end = _jitted(config, model, 0)(values)
+        tau_end = hours_to_tau(float(end.t_hours), values["atmosphere.r1_km"])
+        if not np.isfinite(tau_end):
+            return jax.tree_util.tree_map(np.asarray, end)
+        # The last sample sits just before the stop, which the event root may place a hair
+        # earlier than the first solve did.
+        out = _jitted_sampled(config, model, n)(values, tau_end * (1.0 - 1e-9))
+        return jax.tree_util.tree_map(np.asarray, out)
     n_hist = 0
-    if history:
+    if history and model == "exact":
         n_hist = config.max_revolutions if history is True else int(history)
     out = _jitted(config, model, n_hist)(values)
     return jax.tree_util.tree_map(np.asarray, out)
@@ -225,8 +406,8 @@ def run_batch(scenario: Scenario | str, varying: Mapping[str, Any], model: str =
     """
     from .scenario import load_scenario
 
-    _check_model(model)
     sc = load_scenario(scenario)
+    _check_model(model, sc)
     keys = tuple(sorted(varying))
     sc = _restructure(sc, keys)
     config, values = split(sc)
@@ -242,8 +423,23 @@ def run_batch(scenario: Scenario | str, varying: Mapping[str, Any], model: str =
     return jax.tree_util.tree_map(np.asarray, out)
 
 
+def _interpolate_history(history: dict, t_hours):
+    """Per-revolution history resampled at ``t_hours`` (linear in time; NaN past the end)."""
+    t = history["t_hours"]
+    valid = jnp.isfinite(t)
+    last = jnp.max(jnp.where(valid, t, -jnp.inf))
+    t_fill = jnp.where(valid, t, jnp.inf)  # keeps the abscissae increasing
+    tq = jnp.asarray(t_hours)
+    out = {}
+    for name, v in history.items():
+        vi = jnp.interp(tq, t_fill, jnp.where(valid, v, 0.0))
+        out[name] = jnp.where(tq <= last, vi, jnp.nan)
+    out["t_hours"] = jnp.where(tq <= last, tq, jnp.nan)
+    return out
+
+
 def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H_km",),
-                model: str = "exact") -> Callable:
+                model: str = "exact", t_hours=None) -> Callable:
     """A pure function of a float64 vector of scenario values, returning a :class:`Result`.
 
     The function is jittable, vmappable and differentiable in forward and reverse mode. The
@@ -255,22 +451,42 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
         scenario: the base scenario.
         params: the dotted keys that make up the vector, in order.
         model: see :func:`run`.
+        t_hours: optional 1-D array of times (hours from the start, increasing): the
+            Result's ``history`` then holds the state at these times (NaN after the stop),
+            differentiable like the rest. "exact" interpolates its once-per-revolution
+            history linearly in time (the elements change little over one revolution);
+            "analytic" has no time history.
 
     Returns:
         ``f(x) -> Result`` with ``x`` of shape ``(len(params),)``.
     """
+    from .constants import hours_to_tau
     from .scenario import load_scenario
 
-    _check_model(model)
     sc = _restructure(load_scenario(scenario), tuple(params))
+    _check_model(model, sc)
     config, values = split(sc)
     keys = tuple(params)
     if "vehicle.cn" in keys:
         config = config._replace(lateral=True)
     fixed = {k: jnp.asarray(x) for k, x in values.items() if k not in keys}
+    if t_hours is not None:
+        t_hours = np.asarray(t_hours, dtype=np.float64)
+        if t_hours.ndim != 1 or t_hours.size == 0 or np.any(np.diff(t_hours) < 0) or t_hours[0] < 0:
+            raise ScenarioError("t_hours: must be a non-empty 1-D array of increasing times >= 0")
+        if model == "analytic":
+            raise ScenarioError("model 'analytic': the closed forms give no time history; use "
+                                "'averaged', 'laplace' or 'exact'")
 
     def raw(x):
-        return _solve({**fixed, **{k: x[j] for j, k in enumerate(keys)}}, config, model, 0)
+        vals = {**fixed, **{k: x[j] for j, k in enumerate(keys)}}
+        if t_hours is None:
+            return _solve(vals, config, model, 0)
+        tau = hours_to_tau(jnp.asarray(t_hours), vals["atmosphere.r1_km"])
+        if model == "exact":
+            out = _solve(vals, config, model, config.max_revolutions)
+            return out._replace(history=_interpolate_history(out.history, t_hours))
+        return _solve(vals, config, model, 0, tau)
 
     @jax.custom_jvp
     def f(x):
@@ -280,12 +496,17 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
     def f_jvp(primals, tangents):
         (x,), (t,) = primals, tangents
         out = raw(x)
-        jac = jax.jacfwd(raw)(x)  # every leaf: shape (..., n)
-        tangent_out = jax.tree_util.tree_map(
-            lambda j, o: (j @ t if jnp.issubdtype(o.dtype, jnp.floating) else jnp.zeros(o.shape, jax.dtypes.float0)),
-            jac, out,
-        )
-        return out, tangent_out
+        leaves, treedef = jax.tree_util.tree_flatten(out)
+        floating = [jnp.issubdtype(v.dtype, jnp.floating) for v in leaves]
+
+        def float_leaves(xx):
+            vals = jax.tree_util.tree_leaves(raw(xx))
+            return [v for v, fl in zip(vals, floating) if fl]
+
+        jac = iter(jax.jacfwd(float_leaves)(x))  # each: shape (..., n)
+        tangents_out = [next(jac) @ t if fl else jnp.zeros(v.shape, jax.dtypes.float0)
+                        for v, fl in zip(leaves, floating)]
+        return out, jax.tree_util.tree_unflatten(treedef, tangents_out)
 
     def checked(x):
         x = jnp.asarray(x, dtype=jnp.float64)

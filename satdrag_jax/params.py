@@ -34,6 +34,9 @@ class Config(NamedTuple):
     atol: float
     lateral: bool  # whether the lateral force (3.1) is on (cn != 0, or cn varies)
     time_stop: bool  # whether stop.days is set (a time stop may then fall in a coast)
+    quadrature_nodes: int = 16  # Gauss-Legendre nodes per half-revolution (averaged model)
+    averaged_rtol: float = 1e-8  # tolerance of the averaged models' adaptive solver
+    analytic_order: int = 2  # closed forms: 2 = (1.23), (1.26); 1 = El'iasberg's first order
 
 
 class Params(NamedTuple):
@@ -86,6 +89,9 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
         atol=float(v["solver.atol"]),
         lateral=v["vehicle.cn"] != 0.0,
         time_stop="stop.days" in v,
+        quadrature_nodes=int(v["solver.quadrature_nodes"]),
+        averaged_rtol=float(v["solver.averaged_rtol"]),
+        analytic_order=int(v["solver.analytic_order"]),
     )
     values = {k: float(x) for k, x in v.items() if isinstance(x, float)}
     return config, values

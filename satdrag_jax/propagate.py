@@ -26,7 +26,7 @@ from jax import lax
 
 from . import kepler
 from .dynamics import exact
-from .dynamics.exact import DELTA, INC, K, NODE, P, Q, TAU, Forces
+from .dynamics.exact import DELTA, INC, NODE, TAU, Forces, K, P, Q
 from .integrate import adaptive_segment, rk4_segment, rk4_step
 from .params import Config, Params
 

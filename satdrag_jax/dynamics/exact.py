@@ -73,8 +73,12 @@ def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
     Returns:
         ``dy/dtau`` (the ``tau`` component is 1).
     """
+    return rates_tau_cs(jnp.cos(L), jnp.sin(L), y, forces, atmosphere, lateral)
+
+
+def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = True):
+    """:func:`rates_tau` from ``cos(L)`` and ``sin(L)`` (callers that have them save the trig)."""
     p, k, q, _, inc, _, delta = (y[j] for j in range(N_STATE))
-    cos_l, sin_l = jnp.cos(L), jnp.sin(L)
     ec = k * cos_l + q * sin_l  # e cos(theta)
     es = k * sin_l - q * cos_l  # e sin(theta)
     w = 1.0 + ec
@@ -91,18 +95,21 @@ def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
     dp = -2.0 * forces.eps * rho * sqrt_p * (cx + cyw * es) * v  # eq. (1.5)
     dk = -a * (2.0 * cx * (k + cos_l) + cyw * (-2.0 * q - sin_l + k2q2 * sin_l - two_kq * cos_l))
     dq = -a * (2.0 * cx * (q + sin_l) + cyw * (2.0 * k + cos_l + k2q2 * cos_l + two_kq * sin_l))
-    one = jnp.ones_like(p)
+    one = jnp.ones_like(dp)
     if not lateral:
-        zero = jnp.zeros_like(p)
+        zero = jnp.zeros_like(dp)
         return jnp.stack([dp, dk, dq, one, zero, zero, zero])
     # Lateral force, eq. (3.1); guarded so that cn = 0 never divides by sin(i) = 0.
-    u = L + delta
+    # u = L + delta, by the angle-sum formulas.
+    cos_d, sin_d = jnp.cos(delta), jnp.sin(delta)
+    cos_u = cos_l * cos_d - sin_l * sin_d
+    sin_u = sin_l * cos_d + cos_l * sin_d
     b = forces.eps * rho * cn * v2 / (sqrt_p * w)
-    di = b * jnp.cos(u)
+    di = b * cos_u
     sin_i = jnp.sin(inc)
     lateral = cn != 0.0
     safe_sin_i = jnp.where(lateral, sin_i, 1.0)
-    dnode = jnp.where(lateral, b * jnp.sin(u) / safe_sin_i, 0.0)
+    dnode = jnp.where(lateral, b * sin_u / safe_sin_i, 0.0)
     ddelta = -jnp.cos(inc) * dnode
     return jnp.stack([dp, dk, dq, one, di, dnode, ddelta])
 

@@ -1,0 +1,102 @@
+"""The first-approximation averaged system: the exact right-hand sides averaged numerically.
+
+The method of averaging (section 1) replaces the right-hand sides of (1.5)-(1.7) and (3.1) by
+their mean over one unperturbed revolution, taken in ``tau`` at fixed slow elements. With the
+true anomaly as variable of integration (1.9)-(1.11) that mean is
+
+    <f> = (1/2pi) int f(theta) (1 - e^2)^{3/2} / (1 + e cos theta)^2 d theta,
+
+the weight being ``(d tau / d theta) / T``. The integral is split at perigee and apogee, where
+the switched lift controls (2.1) and (2.9) change sign, and each half ``[0, theta_c]`` (mirrored
+for ``[-theta_c, 0]``) is integrated by a Gauss-Legendre rule in ``theta``; the two halves
+share their nodes' ``cos theta``, ``sin theta``, and ``cos L``, ``sin L`` follow from them by the
+angle-sum formulas. ``theta_c`` is the same drag-arc
+half-width the exact model uses: beyond it the density is below ``exp(-cutoff)`` of its
+perigee value (under float64 round-off of the pulse), and ``theta_c = pi`` wherever the drag
+acts all round the orbit (small ``e``), so the rule serves every eccentricity and any density
+law whose density falls with height. The rule converges geometrically (the integrand is
+analytic on each half); ``tests/test_averaged.py`` measures it against adaptive quadrature.
+
+The state is the exact model's non-singular vector ``(p, e cos sigma, e sin sigma, tau, i,
+node, omega - sigma)``; the averaged system is smooth through ``e = 0``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import exact
+from .exact import Forces, K, P, Q
+
+DEFAULT_NODES = 16
+
+
+def gauss_legendre(n: int):
+    """Nodes and weights of the ``n``-point Gauss-Legendre rule on ``[0, 1]`` (NumPy, static)."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def sigma_of(y):
+    """Line of apsides ``atan2(q, k)``, rad (0 for a circular orbit, safe to differentiate)."""
+    e2 = y[K] ** 2 + y[Q] ** 2
+    circ = e2 == 0.0
+    return jnp.where(circ, 0.0, jnp.arctan2(jnp.where(circ, 0.0, y[Q]), jnp.where(circ, 1.0, y[K])))
+
+
+def arc_half_width(y, atmosphere, cutoff):
+    """Half-width ``theta_c`` of the drag arc about perigee, rad (``pi``: drag all round)."""
+    e = exact.eccentricity(y)
+    p = y[P]
+    rc = atmosphere.cutoff_radius(p / (1.0 + e), cutoff)
+    safe_e = jnp.where(e > 0.0, e, 1.0)
+    cos_c = jnp.where(e > 0.0, (p / rc - 1.0) / safe_e, -2.0)
+    return jnp.where(cos_c <= -1.0, jnp.pi, jnp.arccos(jnp.clip(cos_c, -1.0, 1.0)))
+
+
+def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, lateral: bool,
+          nodes: int = DEFAULT_NODES):
+    """Averaged right-hand sides ``<dy/dtau>`` over one unperturbed revolution.
+
+    Args:
+        y: slow state (the exact model's state vector; its ``tau`` entry is not used).
+        forces_before: coefficients on the half-revolution before perigee (``pi < theta <
+            2 pi``); for the control (2.1) ``Cy = +C1`` there.
+        forces_after: coefficients after perigee (``0 < theta < pi``).
+        atmosphere: the density law.
+        cutoff: the drag arc ends where density < ``exp(-cutoff)`` x the perigee density.
+        lateral: static; whether the lateral-force rates (3.1) are computed.
+        nodes: static; Gauss-Legendre nodes per half-revolution.
+
+    Returns:
+        ``<dy/dtau>``, shape ``(7,)``; its ``tau`` entry is 1.
+    """
+    import jax
+
+    x, w = gauss_legendre(nodes)
+    theta_c = arc_half_width(y, atmosphere, cutoff)
+    theta = theta_c * jnp.asarray(x)
+    cos_th, sin_th = jnp.cos(theta), jnp.sin(theta)
+    dtheta = theta_c * jnp.asarray(w)
+    e = exact.eccentricity(y)
+    sigma = sigma_of(y)
+    cs, sn = jnp.cos(sigma), jnp.sin(sigma)
+    # d(tau)/d(theta) / T = (1 - e^2)^{3/2} / (2 pi (1 + e cos theta)^2), eqs. (1.9)-(1.11).
+    weight = dtheta * (1.0 - e * e) ** 1.5 / (2.0 * jnp.pi * (1.0 + e * cos_th) ** 2)
+
+    def half(sign, forces):
+        # L = sigma + sign * theta.
+        cos_l = cs * cos_th - sign * sn * sin_th
+        sin_l = sn * cos_th + sign * cs * sin_th
+        f = jax.vmap(lambda c, s_: exact.rates_tau_cs(c, s_, y, forces, atmosphere, lateral))(cos_l, sin_l)
+        return weight @ f
+
+    out = half(1.0, forces_after) + half(-1.0, forces_before)
+    return out.at[exact.TAU].set(1.0)
+
+
+def revolution_rate(y):
+    """Mean motion over ``2 pi``: revolutions per unit ``tau``, ``1 / T`` with ``T`` of (1.11)."""
+    e2 = y[K] ** 2 + y[Q] ** 2
+    return (1.0 - e2) ** 1.5 / (2.0 * jnp.pi * y[P] ** 1.5)

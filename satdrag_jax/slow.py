@@ -1,0 +1,146 @@
+"""Propagating an averaged (slow) system: the models "averaged" and "laplace".
+
+Both models replace the fast revolution by its mean, so the state changes on the slow time
+scale ``tau ~ 1/eps`` and a few dozen adaptive steps cover a lifetime that the exact model
+needs hundreds of revolutions for. The state is the exact model's vector (see
+:mod:`satdrag_jax.dynamics.exact`) plus the revolution count ``N`` with ``dN/dtau = 1/T``
+(1.11): the mean number of revolutions, which differs from the exact true-anomaly count by
+less than one (the fast phase of the first approximation is accurate to ``O(1)``, section 1).
+
+The solver is the adaptive Dormand-Prince 5(4) of :func:`satdrag_jax.integrate.solve_adaptive`
+under ``solver.averaged_rtol``; the stops are an event located inside the step where it
+occurs, so the end point is exact to the tolerance and differentiated by the
+implicit-function theorem.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .dynamics import averaged as _avg
+from .dynamics import exact
+from .dynamics.exact import DELTA, INC, NODE, TAU, Forces, P
+from .params import Config, Params
+from .propagate import INVALID, REENTERED, STEP_LIMIT, STOPPED
+
+N_REV = exact.N_STATE  # index of the revolution count in the slow state
+SIGMA = N_REV + 1  # index of the continuous line of apsides (turns counted)
+MAX_STEPS = 4096
+_T_NEVER = 1e15  # end of the time span when no time stop is set (tau)
+
+
+class SlowFinal(NamedTuple):
+    """Final state of one averaged trajectory, nondimensional."""
+
+    y: jnp.ndarray  # exact-model state vector at the end
+    revolutions: jnp.ndarray
+    sigma: jnp.ndarray  # line of apsides at the end, rad (continuous)
+    status: jnp.ndarray
+    steps: jnp.ndarray  # accepted solver steps
+    samples: jnp.ndarray | None  # (n, 8) tau, p, e, sigma, i, node, omega, rp at the sample times
+    min_lambda_p: jnp.ndarray  # smallest validity parameter lambda p met (laplace), else nan
+
+
+def lift_pair(config: Config, prm: Params):
+    """``(Cy before perigee, Cy after perigee)``: constant, or the switched laws (2.1), (2.9)."""
+    if config.control == "none":
+        return prm.cy, prm.cy
+    sign = 1.0 if config.control == "perigee-raise" else -1.0
+    return sign * prm.c1, -sign * prm.c1
+
+
+def averaged_rates(config: Config, prm: Params, nodes: int) -> Callable:
+    """``f(y) -> <dy/dtau>`` of the numerically averaged system (:mod:`.dynamics.averaged`)."""
+    cy_before, cy_after = lift_pair(config, prm)
+    fb = Forces(prm.eps, prm.cx, cy_before, prm.cn)
+    fa = Forces(prm.eps, prm.cx, cy_after, prm.cn)
+
+    def f(y):
+        return _avg.rates(y, fb, fa, prm.atmosphere, prm.cutoff, config.lateral, nodes)
+
+    return f
+
+
+def _events(z, prm: Params, max_revolutions: int):
+    """Stop functions, positive while the run goes on: e, perigee, re-entry, revolutions."""
+    e = exact.eccentricity(z)
+    rp = z[P] / (1.0 + e)
+    return jnp.stack([e - prm.e_stop, rp - prm.rp_stop, rp - prm.r_earth, max_revolutions - z[N_REV]])
+
+
+def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
+              lambda_p: Callable | None = None) -> SlowFinal:
+    """Integrate a slow system ``dy/dtau = rates(y)`` from the initial elements to a stop.
+
+    Args:
+        prm: nondimensional parameters.
+        config: static choices (``averaged_rtol``, ``max_revolutions``).
+        rates: ``f(y) -> dy/dtau`` for the 7-vector state.
+        sample_tau: optional 1-D array of times (tau, increasing, from 0) at which to record
+            the state; entries after the stop are NaN.
+        lambda_p: optional validity parameter ``g(y)`` whose smallest value over the accepted
+            steps is reported.
+
+    Returns:
+        :class:`SlowFinal`.
+    """
+    from .integrate import solve_adaptive
+    from .propagate import initial_state
+
+    y0, _ = initial_state(prm)
+    z0 = jnp.concatenate([y0, jnp.zeros((1,), y0.dtype), prm.sigma0[None]])
+    # Invalid members of a batch run on a harmless state and are masked afterwards.
+    safe = jnp.asarray([1.4, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    z0 = jnp.where(prm.valid, z0, safe)
+
+    def vector_field(t, z, args):
+        y = z[: exact.N_STATE]
+        dy = rates(y)
+        # d(sigma)/dtau = (k dq - q dk) / e^2, zero on a circular orbit.
+        e2 = y[exact.K] ** 2 + y[exact.Q] ** 2
+        round_orbit = e2 < 1e-300
+        dsigma = jnp.where(round_orbit, 0.0, (y[exact.K] * dy[exact.Q] - y[exact.Q] * dy[exact.K])
+                           / jnp.where(round_orbit, 1.0, e2))
+        return jnp.concatenate([dy, _avg.revolution_rate(y)[None], dsigma[None]])
+
+    def event(z):
+        return jnp.min(_events(z, prm, config.max_revolutions))
+
+    t1 = jnp.where(jnp.isfinite(prm.tau_stop), prm.tau_stop, _T_NEVER)
+    period0 = 2.0 * jnp.pi * (z0[P] / (1.0 - exact.eccentricity(z0) ** 2)) ** 1.5
+    sol = solve_adaptive(
+        vector_field, 0.0, t1, z0, None, event, h0=10.0 * period0, rtol=config.averaged_rtol,
+        atol=1e-3 * config.averaged_rtol, max_steps=MAX_STEPS,
+        samples=None if sample_tau is None else jnp.asarray(sample_tau),
+    )
+    z = sol.y
+    g = _events(z, prm, config.max_revolutions)
+    which = jnp.argmin(g)
+    bad = ~jnp.all(jnp.isfinite(z)) | (exact.eccentricity(z) >= 1.0) | (z[P] <= 0.0)
+    status = jnp.where(
+        ~prm.valid | bad, INVALID,
+        jnp.where(sol.hit, jnp.where(which == 2, REENTERED, jnp.where(which == 3, STEP_LIMIT, STOPPED)),
+                  jnp.where(sol.finished, STOPPED, STEP_LIMIT)),
+    )
+    y = z[: exact.N_STATE]
+    samples = None
+    if sample_tau is not None:
+        import jax
+
+        samples = jax.vmap(_row)(sol.samples)  # NaN rows past the stop stay NaN
+    # The validity parameter is smallest at the start or the end of a decay (lambda = e / h
+    # falls with e); both are checked.
+    min_lp = jnp.nan
+    if lambda_p is not None:
+        min_lp = jnp.minimum(lambda_p(z0[: exact.N_STATE]), lambda_p(y))
+    return SlowFinal(y, z[N_REV], z[SIGMA], status, sol.steps, samples, min_lp)
+
+
+def _row(z):
+    e = exact.eccentricity(z)
+    s = z[SIGMA]
+    row = jnp.stack([z[TAU], z[P], e, s, z[INC], z[NODE], s + z[DELTA], z[P] / (1.0 + e)])
+    return jnp.where(jnp.isfinite(z[TAU]), row, jnp.nan)  # a sample past the stop
