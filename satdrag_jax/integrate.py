@@ -86,7 +86,11 @@ def locate_event(step: Callable, g: Callable, y0, h, iterations: int = _REFINE_I
     value, slope = jax.jvp(gs, (s_c,), (jnp.ones_like(s_c),))
     slope = lax.stop_gradient(slope)
     ok = slope != 0.0
-    s = s_c - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0)
+    correction = jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0)
+    # Keep the Newton step only where it stays in the bracket (a kinked or flat g can send it
+    # anywhere); outside it the bracketed estimate stands.
+    inside = lax.stop_gradient((s_c - correction >= jnp.minimum(a, b)) & (s_c - correction <= jnp.maximum(a, b)))
+    s = s_c - jnp.where(inside, correction, 0.0)
     return s, step(y0, s)
 
 
@@ -237,7 +241,8 @@ class AdaptiveSolution(NamedTuple):
 
 def solve_adaptive(
     f: Callable, x0, x1, y0, args, event: Callable, h0, rtol=1e-9, atol=1e-12,
-    max_steps: int = 10000, samples=None, refine_iterations: int = 6,
+    max_steps: int = 10000, samples=None, refine_iterations: int = 6, max_step=jnp.inf,
+    error_weights=None,
 ) -> AdaptiveSolution:
     """Integrate ``dy/dx = f`` with adaptive Dormand-Prince 5(4) steps until ``event <= 0`` or ``x1``.
 
@@ -254,17 +259,28 @@ def solve_adaptive(
         x0, x1: span (``x1 > x0``; ``x1`` may be very large when only the event ends it).
         y0: initial state.
         args: passed to ``f``.
-        event: ``g(y)``, positive while the integration goes on.
+        event: ``g(y)``, a scalar or a vector of stop functions, positive while the
+            integration goes on; it stops where the first one reaches zero.
         h0: first trial step.
         rtol, atol: tolerances.
         max_steps: static bound on attempted steps.
         samples: optional increasing 1-D array of sample points in ``[x0, x1]``.
+        error_weights: optional per-component weights of the error norm (0 leaves a
+            component out of the step-size control, e.g. an angle recovered afterwards).
+        max_step: upper bound on the step (keeps a nearly constant solution from taking a step
+            so long that the error estimate, built from rates at its start, misjudges it).
         refine_iterations: static; regula-falsi iterations locating the event before the
             final Newton step (the event is smooth across one step, so few are needed).
 
     Returns:
         :class:`AdaptiveSolution`.
     """
+    def events(y):
+        return jnp.atleast_1d(event(y))
+
+    def event_min(y):
+        return jnp.min(events(y))
+
     n_samples = 0 if samples is None else samples.shape[0]
     sample_pts = jnp.full((1,), jnp.inf) if samples is None else jnp.concatenate([samples, jnp.full((1,), jnp.inf)])
     sample_out = jnp.full((max(n_samples, 1), y0.shape[0]), jnp.nan)
@@ -294,7 +310,8 @@ def solve_adaptive(
         out0 = jnp.where(at_start, sample_out.at[0].set(y0), sample_out)
         j0 = jnp.where(at_start, 1, 0)
     x0 = jnp.asarray(x0, x_dtype)
-    start_hit = event(y0) <= 0.0
+    start_hit = event_min(y0) <= 0.0
+    h0 = jnp.minimum(h0, max_step)
     init = C(x0, y0, f(x0, y0, args), jnp.asarray(h0, x_dtype), x0, y0, jnp.asarray(h0, x_dtype), jnp.array(0),
              jnp.array(0), start_hit, start_hit, jnp.array(False), j0, out0)
 
@@ -304,14 +321,16 @@ def solve_adaptive(
         clamped = h_try < c.h
         y_new, err, k_new = dopri5_step(f, c.x, c.y, h_try, args, c.k)
         scale = atol + rtol * jnp.maximum(jnp.abs(c.y), jnp.abs(y_new))
-        norm = jnp.sqrt(jnp.mean((err / scale) ** 2))
+        ratio = err / scale if error_weights is None else err / scale * error_weights
+        norm = jnp.sqrt(jnp.mean(ratio ** 2))
         finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(norm)
         accept = (norm <= 1.0) & finite
         factor = jnp.where(norm > 0.0, 0.9 * jnp.where(norm > 0.0, norm, 1.0) ** -0.2, 5.0)
         factor = jnp.where(finite, jnp.clip(factor, 0.2, 5.0), 0.2)
-        h_next = lax.stop_gradient(jnp.where(accept & clamped, jnp.maximum(c.h, h_try * factor), h_try * factor))
+        h_next = jnp.where(accept & clamped, jnp.maximum(c.h, h_try * factor), h_try * factor)
+        h_next = lax.stop_gradient(jnp.minimum(h_next, max_step))
         x_new = jnp.where(h_try == target - c.x, target, c.x + h_try)  # land exactly on targets
-        hit = accept & (event(y_new) <= 0.0)
+        hit = accept & (event_min(y_new) <= 0.0)
         landed = accept & ~hit & (x_new == sample_pts[c.j])
         out = c.out
         if n_samples:
@@ -332,9 +351,16 @@ def solve_adaptive(
     c = lax.while_loop(lambda c: ~c.done, body, init)
 
     def refine(_):
+        # Locate the component that crossed first (by linear interpolation across the step):
+        # it is smooth, where the minimum over the components may have a kink in the step.
+        g0, g1 = events(c.y_prev), events(c.y)
+        crossed = g1 <= 0.0
+        frac = jnp.where(crossed, g0 / jnp.where(crossed, g0 - g1, 1.0), jnp.inf)
+        j = jnp.argmin(frac)
         k_prev = f(c.x_prev, c.y_prev, args)
-        s, y = locate_event(lambda yy, s: dopri5_step(f, c.x_prev, yy, s, args, k_prev)[0], event,
-                            c.y_prev, c.h_prev, iterations=refine_iterations)
+        s, y = locate_event(lambda yy, s: dopri5_step(f, c.x_prev, yy, s, args, k_prev)[0],
+                            lambda yy: events(yy)[j], c.y_prev, c.h_prev,
+                            iterations=refine_iterations)
         return c.x_prev + s, y
 
     def keep(_):

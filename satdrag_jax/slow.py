@@ -101,19 +101,23 @@ def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
         dy = rates(y)
         # d(sigma)/dtau = (k dq - q dk) / e^2, zero on a circular orbit.
         e2 = y[exact.K] ** 2 + y[exact.Q] ** 2
-        round_orbit = e2 < 1e-300
+        round_orbit = e2 < 1e-20  # no line of apsides to speak of
         dsigma = jnp.where(round_orbit, 0.0, (y[exact.K] * dy[exact.Q] - y[exact.Q] * dy[exact.K])
                            / jnp.where(round_orbit, 1.0, e2))
         return jnp.concatenate([dy, _avg.revolution_rate(y)[None], dsigma[None]])
 
     def event(z):
-        return jnp.min(_events(z, prm, config.max_revolutions))
+        return _events(z, prm, config.max_revolutions)
 
     t1 = jnp.where(jnp.isfinite(prm.tau_stop), prm.tau_stop, _T_NEVER)
     period0 = 2.0 * jnp.pi * (z0[P] / (1.0 - exact.eccentricity(z0) ** 2)) ** 1.5
     sol = solve_adaptive(
         vector_field, 0.0, t1, z0, None, event, h0=10.0 * period0, rtol=config.averaged_rtol,
         atol=1e-3 * config.averaged_rtol, max_steps=MAX_STEPS,
+        # At least 16 steps before the revolution limit, however slowly the orbit changes.
+        max_step=config.max_revolutions * period0 / 16.0,
+        # sigma is re-read from atan2(q, k) at the end; its integral only counts the turns.
+        error_weights=jnp.asarray([1.0] * (exact.N_STATE + 1) + [0.0]),
         samples=None if sample_tau is None else jnp.asarray(sample_tau),
     )
     z = sol.y
@@ -136,11 +140,19 @@ def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
     min_lp = jnp.nan
     if lambda_p is not None:
         min_lp = jnp.minimum(lambda_p(z0[: exact.N_STATE]), lambda_p(y))
-    return SlowFinal(y, z[N_REV], z[SIGMA], status, sol.steps, samples, min_lp)
+    return SlowFinal(y, z[N_REV], _apsides(z), status, sol.steps, samples, min_lp)
+
+
+def _apsides(z):
+    """Continuous line of apsides: ``atan2(q, k)`` on the branch the integrated sigma is on."""
+    raw = _avg.sigma_of(z)
+    two_pi = 2.0 * jnp.pi
+    e2 = z[exact.K] ** 2 + z[exact.Q] ** 2
+    return jnp.where(e2 > 1e-20, raw + two_pi * jnp.round((z[SIGMA] - raw) / two_pi), z[SIGMA])
 
 
 def _row(z):
     e = exact.eccentricity(z)
-    s = z[SIGMA]
+    s = _apsides(z)
     row = jnp.stack([z[TAU], z[P], e, s, z[INC], z[NODE], s + z[DELTA], z[P] / (1.0 + e)])
     return jnp.where(jnp.isfinite(z[TAU]), row, jnp.nan)  # a sample past the stop
