@@ -348,15 +348,17 @@ def run(scenario: Scenario | str, model: str = "exact", history: bool | int = Fa
     _check_model(model, sc)
     config, values = split(sc)
     if history and model in ("averaged", "laplace"):
-        n = SLOW_HISTORY_SAMPLES if history is True else int(history)
+        n = max(SLOW_HISTORY_SAMPLES if history is True else int(history), 3)
         end = _jitted(config, model, 0)(values)
         tau_end = hours_to_tau(float(end.t_hours), values["atmosphere.r1_km"])
         if not np.isfinite(tau_end):
             return jax.tree_util.tree_map(np.asarray, end)
-        # The last sample sits just before the stop, which the event root may place a hair
-        # earlier than the first solve did.
-        out = _jitted_sampled(config, model, n)(values, tau_end * (1.0 - 1e-9))
-        return jax.tree_util.tree_map(np.asarray, out)
+        # n - 1 samples evenly spaced before the end, then the end itself (the second solve's
+        # stop may differ from the first by the solver tolerance, so it is not sampled).
+        out = _jitted_sampled(config, model, n - 1)(values, tau_end * (1.0 - 1.0 / (n - 1)))
+        out = jax.tree_util.tree_map(np.asarray, out)
+        hist = {k: np.append(v, getattr(out, k)) for k, v in out.history.items()}
+        return out._replace(history=hist)
     n_hist = 0
     if history and model == "exact":
         n_hist = config.max_revolutions if history is True else int(history)

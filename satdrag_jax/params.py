@@ -35,7 +35,7 @@ class Config(NamedTuple):
     lateral: bool  # whether the lateral force (3.1) is on (cn != 0, or cn varies)
     time_stop: bool  # whether stop.days is set (a time stop may then fall in a coast)
     quadrature_nodes: int = 16  # Gauss-Legendre nodes per half-revolution (averaged model)
-    averaged_rtol: float = 1e-8  # tolerance of the averaged models' adaptive solver
+    averaged_rtol: float = 1e-7  # tolerance of the averaged models' adaptive solver
     analytic_order: int = 2  # closed forms: 2 = (1.23), (1.26); 1 = El'iasberg's first order
 
 

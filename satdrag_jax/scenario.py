@@ -128,7 +128,7 @@ SCHEMA: dict[str, dict[str, _Field]] = {
                          doc="drag arc ends where density/perigee density < exp(-cutoff)"),
         "quadrature_nodes": _Field(int, 16, check=_range(4, 256),
                                    doc="Gauss-Legendre nodes per half-revolution (averaged model)"),
-        "averaged_rtol": _Field(float, 1e-8, check=_range(1e-14, 1e-3),
+        "averaged_rtol": _Field(float, 1e-7, check=_range(1e-14, 1e-3),
                                 doc="relative tolerance of the averaged models' solver "
                                 "(absolute: 1e-3 of it)"),
         "analytic_order": _Field(int, 2, check=_range(1, 2),

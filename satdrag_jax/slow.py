@@ -118,6 +118,9 @@ def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
         max_step=config.max_revolutions * period0 / 16.0,
         # sigma is re-read from atan2(q, k) at the end; its integral only counts the turns.
         error_weights=jnp.asarray([1.0] * (exact.N_STATE + 1) + [0.0]),
+        # The located component is smooth across the step: 4 regula-falsi iterations and the
+        # Newton step put the paper-1 stop within 1e-12 of a 12-iteration solve.
+        refine_iterations=4,
         samples=None if sample_tau is None else jnp.asarray(sample_tau),
     )
     z = sol.y

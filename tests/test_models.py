@@ -142,9 +142,11 @@ def test_analytic_first_order_is_eliasberg(paper1):
 
 
 def test_averaged_solver_tolerance_converged(paper1):
-    tight = models.run(load_scenario("paper-1", **{"solver.averaged_rtol": 1e-12}), model="averaged")
-    assert abs(tight.t_hours / paper1["averaged"].t_hours - 1.0) < 1e-7
-    assert abs(tight.drp_km - paper1["averaged"].drp_km) < 1e-5
+    # The default tolerance (1e-7) is chosen so that the solver's error stays ~1e-3 of the
+    # first approximation's own error (1.6e-4 in duration on paper-1): measured 7e-8.
+    tight = models.run(load_scenario("paper-1", **{"solver.averaged_rtol": 1e-11}), model="averaged")
+    assert abs(tight.t_hours / paper1["averaged"].t_hours - 1.0) < 1e-6
+    assert abs(tight.drp_km - paper1["averaged"].drp_km) < 1e-4
 
 
 def test_averaged_history_and_samples(paper1):

@@ -1,0 +1,78 @@
+"""Figures (matplotlib, imported lazily): the paper's Figures 1 and 2 redrawn from the models.
+
+Only the command line and the notebooks import this module; the numerics never do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: The section 2 cases of Figures 1 and 2: control (2.1), control (2.9), ballistic.
+FIGURE_CASES = (
+    ("paper-2-raise", "control (2.1): perigee raised", "tab:blue"),
+    ("paper-2-lower", "control (2.9): perigee lowered", "tab:red"),
+    ("paper-2-ballistic", "ballistic", "k"),
+)
+FIGURES = ("paper-fig1", "paper-fig2")
+
+
+def _finite(history: dict) -> dict:
+    keep = np.isfinite(np.asarray(history["t_hours"]))
+    return {k: np.asarray(v)[keep] for k, v in history.items()}
+
+
+def figure_histories(models_to_run=("exact", "averaged")) -> dict:
+    """Histories of the three section 2 cases for each model: ``{(case, model): history}``."""
+    from .models import run
+
+    out = {}
+    for name, _, _ in FIGURE_CASES:
+        for model in models_to_run:
+            out[(name, model)] = _finite(run(name, model=model, history=True).history)
+    return out
+
+
+def paper_figure(which: str, path: str, histories: dict | None = None) -> dict:
+    """Draw the paper's Figure 1 (duration against e) or Figure 2 (perigee height against e).
+
+    Args:
+        which: ``"paper-fig1"`` or ``"paper-fig2"``.
+        path: output PNG.
+        histories: from :func:`figure_histories` (computed when not given).
+
+    Returns:
+        The end points drawn: ``{case: {model: (e_end, days_end, hp_end_km)}}``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if histories is None:
+        histories = figure_histories()
+    fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=120)
+    ends: dict = {}
+    for name, label, color in FIGURE_CASES:
+        for model, style in (("exact", "-"), ("averaged", "--")):
+            h = histories.get((name, model))
+            if h is None:
+                continue
+            y = h["t_hours"] / 24.0 if which == "paper-fig1" else h["hp_km"]
+            ax.plot(h["e"], y, style, color=color, lw=1.6 if model == "exact" else 1.2,
+                    label=f"{label} ({model})")
+            ends.setdefault(name, {})[model] = (float(h["e"][-1]), float(h["t_hours"][-1] / 24.0),
+                                                float(h["hp_km"][-1]))
+    ax.invert_xaxis()  # time runs as e falls
+    ax.set_xlabel("eccentricity e")
+    if which == "paper-fig1":
+        ax.set_ylabel("time since start, days")
+        ax.set_title("Figure 1: duration against eccentricity (e0 = 0.4, Cx = |Cy| = 1)")
+    else:
+        ax.set_ylabel("perigee altitude, km")
+        ax.set_title("Figure 2: perigee height against eccentricity")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7.5)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return ends
