@@ -1,9 +1,16 @@
 """The ``satdrag`` command.
 
     satdrag run NAME_OR_PATH [--model exact] [--set section.key=value ...] [--json]
+    satdrag compare NAME_OR_PATH [--set ...] [--json]
+    satdrag figure paper-fig1|paper-fig2 --out FILE.png
     satdrag scenarios
     satdrag show NAME_OR_PATH
     satdrag attitude NAME_OR_PATH [--set section.key=value ...] [--json] [--plot FILE.png]
+    satdrag sweep NAME_OR_PATH --grid KEY=START:STOP:NUM [--grid ...] --out FILE [--model M]
+        [--set ...] [--chunk N] [--resume] [--json]
+    satdrag montecarlo NAME_OR_PATH --dist KEY=normal(MU,SIGMA) [--dist ...] --n N [--seed S]
+        [--model M] [--set ...] [--out FILE] [--chunk N] [--resume] [--json] [--plot FILE.png]
+    satdrag fit OBSERVATIONS [--scenario S] [--params K,K] [--model M] [--plot FILE.png] [--json]
 
 Bad input (an unknown key, a value out of range, a malformed file) prints one line naming the
 field, its value and what is allowed, and exits with status 2; never a traceback.
@@ -87,6 +94,78 @@ def _cmd_run(args):
         config, _ = params.split(sc)
         print(_summary(sc.name, args.model, config, result, wall))
     return 0 if result.status_name in ("stopped", "reentered") else 1
+
+
+def _cmd_compare(args):
+    import math
+
+    from .models import MODELS, analytic_coverage, run
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    _setup_jax()
+    rows = []
+    for model in MODELS:
+        why = analytic_coverage(sc) if model == "analytic" else None
+        if why is not None:
+            rows.append({"model": model, "covered": False, "reason": why})
+            continue
+        t0 = time.perf_counter()
+        run(sc, model=model)  # compiles (or loads from the cache)
+        t1 = time.perf_counter()
+        r = run(sc, model=model)
+        t2 = time.perf_counter()
+        rows.append({"model": model, "covered": True, **r.to_dict(),
+                     "first_call_s": t1 - t0, "run_s": t2 - t1})
+    ref = rows[0]
+    for row in rows:
+        if row["covered"]:
+            row["dt_rel"] = row["t_hours"] / ref["t_hours"] - 1.0
+            row["ddrp_km"] = row["drp_km"] - ref["drp_km"]
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "models": rows}))
+        return 0
+    print(f"{sc.name}: every model against exact (run time after compilation)")
+    head = (f"{'model':9s} {'status':9s} {'duration h':>12s} {'perigee chg km':>15s} {'e':>9s} "
+            f"{'revs':>9s} {'run ms':>9s} {'dt vs exact':>12s} {'d(drp) km':>10s}")
+    print(head)
+    print("-" * len(head))
+    warnings = []
+    for row in rows:
+        if not row["covered"]:
+            print(f"{row['model']:9s} not covered: {row['reason']}")
+            continue
+        revs = "-" if math.isnan(row["revolutions"]) else f"{row['revolutions']:.2f}"
+        print(f"{row['model']:9s} {row['status']:9s} {row['t_hours']:12.4f} {row['drp_km']:15.4f} "
+              f"{row['e']:9.6f} {revs:>9s} {row['run_s'] * 1e3:9.2f} {row['dt_rel']:+12.3e} "
+              f"{row['ddrp_km']:+10.4f}")
+        if not row["in_validity"]:
+            warnings.append(f"warning: model {row['model']} used outside its validity "
+                            f"(lambda p = {row['lambda_p_min']:.1f})")
+    for w in warnings:
+        print(w, file=sys.stderr)
+    return 0
+
+
+def _cmd_figure(args):
+    from .plots import paper_figure
+
+    if not args.out.lower().endswith(".png"):
+        from .scenario import ScenarioError
+
+        raise ScenarioError(f"--out {args.out!r}: must be a .png file")
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    if not os.path.isdir(out_dir):
+        from .scenario import ScenarioError
+
+        raise ScenarioError(f"--out {args.out!r}: directory {out_dir!r} does not exist")
+    _setup_jax()
+    ends = paper_figure(args.figure, args.out)
+    for name, by_model in ends.items():
+        for model, (e, days, hp) in by_model.items():
+            print(f"{name:18s} {model:8s} e {e:.4f}  {days:8.3f} days  perigee {hp:7.2f} km")
+    print(f"wrote {args.out}")
+    return 0
 
 
 def _cmd_scenarios(args):
@@ -187,6 +266,170 @@ def _cmd_attitude(args):
     return 0 if run.report["status"] == "ok" else 1
 
 
+def _check_plot(path):
+    from .scenario import ScenarioError
+
+    if path is None:
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    if not path.lower().endswith(".png"):
+        raise ScenarioError(f"--plot {path!r}: must be a .png file")
+    if not os.path.isdir(folder):
+        raise ScenarioError(f"--plot {path!r}: no such directory {folder!r}")
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise ScenarioError("--plot: needs matplotlib (pip install 'satdrag_jax[plot]')") from None
+
+
+def _study_report(kind, sc, args, df, wall):
+    from .study import summary
+
+    rep = {"scenario": sc.name, "kind": kind, "model": args.model, **summary(df), "wall_s": wall,
+           "members_per_s": len(df) / wall if wall > 0 else None, "out": args.out}
+    if kind == "montecarlo":
+        rep["seed"] = args.seed
+    if args.json:
+        print(json.dumps(rep))
+        return
+    print(f"{sc.name}: {kind} of {rep['n']} members, model {args.model}: {rep['n_ok']} ok "
+          f"({', '.join(f'{k} {v}' for k, v in rep['status_counts'].items())})")
+    for col, unit in (("t_hours", "h"), ("drp_km", "km")):
+        s = rep[col]
+        if s["mean"] is not None:
+            print(f"  {col:8s} mean {s['mean']:.6g} {unit}, std {s['std']:.3g}, p5 {s['p5']:.6g}, "
+                  f"p50 {s['p50']:.6g}, p95 {s['p95']:.6g}")
+    print(f"  wall     {wall:.2f} s ({rep['members_per_s']:.1f} members/s)")
+    if args.out:
+        print(f"  out      {args.out}")
+
+
+def _run_study(kind, args):
+    """Common part of `sweep` and `montecarlo`: SIGTERM stops like Ctrl-C (the saved chunks
+    stay for --resume)."""
+    import signal
+
+    from . import study
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    if kind == "sweep":
+        grid = dict(study.parse_grid(g) for g in args.grid)
+    else:
+        dists = dict(study.parse_dist(d) for d in args.dist)
+        _check_plot(args.plot)
+    if args.out is not None:
+        study.check_out_path(args.out)
+    _setup_jax()
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    t0 = time.perf_counter()
+    try:
+        if kind == "sweep":
+            df = study.sweep(sc, grid, model=args.model, out=args.out, chunk_size=args.chunk,
+                             resume=args.resume)
+        else:
+            df = study.monte_carlo(sc, dists, n=args.n, seed=args.seed, model=args.model,
+                                   out=args.out, chunk_size=args.chunk, resume=args.resume)
+    except KeyboardInterrupt:
+        if args.out is not None:
+            print(f"satdrag: interrupted; finished chunks are saved in {args.out}.chunks: run "
+                  "the same command with --resume to continue", file=sys.stderr)
+            return 130
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    wall = time.perf_counter() - t0
+    if kind == "montecarlo" and args.plot is not None:
+        study.plot_lifetimes(df, args.plot, title=f"{sc.name}: {len(df)} members, {args.model}")
+    _study_report(kind, sc, args, df, wall)
+    return 0
+
+
+def _cmd_sweep(args):
+    return _run_study("sweep", args)
+
+
+def _cmd_montecarlo(args):
+    return _run_study("montecarlo", args)
+
+
+def _fit_summary(res):
+    head = (f"{res.observations.source}: {res.observations.t_days.shape[0]} observations, "
+            f"model {res.model}: {res.message}")
+    lines = [head]
+    for k, v in res.params.items():
+        lines.append(f"  {k:24s} {v:.6g} +- {res.stderr[k]:.2g}")
+    lines.append(f"  rms misfit               e {res.rms['e']:.3g}, perigee {res.rms['hp_km']:.3g} km")
+    lines.append(f"  iterations               {res.iterations}")
+    alt = res.scenario["stop.perigee_altitude_km"]
+    if res.predicted_reentry_utc:
+        lines.append(f"  re-entry (perigee {alt:g} km) {res.predicted_reentry_utc} "
+                     f"+- {res.reentry_stderr_days:.2g} days")
+    elif res.reentry_days == res.reentry_days:  # no absolute epochs, but a time
+        lines.append(f"  re-entry (perigee {alt:g} km) {res.reentry_days:.2f} days after the last")
+    else:
+        lines.append(f"  re-entry (perigee {alt:g} km) not reached")
+    lines.append(f"  wall                     {res.wall_s:.2f} s")
+    return "\n".join(lines)
+
+
+def _cmd_fit(args):
+    from .observations import ObservationError, load_observations
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        obs = load_observations(args.observations)
+    except ObservationError as exc:
+        raise ScenarioError(str(exc)) from None
+    sc = None if args.scenario is None else load_scenario(args.scenario)
+    keys = tuple(k.strip() for k in args.params.split(",") if k.strip())
+    _check_plot(args.plot)
+    _setup_jax()
+    from .fit import fit, plot_fit
+
+    res = fit(obs, sc, params=keys, model=args.model)
+    if args.plot is not None:
+        try:
+            plot_fit(res, args.plot)
+        except OSError as exc:
+            raise ScenarioError(f"--plot {args.plot!r}: cannot write ({exc})") from None
+    if args.json:
+        print(json.dumps(res.to_dict()))
+    else:
+        print(_fit_summary(res))
+        if args.plot is not None:
+            print(f"  plot                     {args.plot}")
+    return 0 if res.converged else 1
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _add_study_options(p, models):
+    from .study import DEFAULT_CHUNK_SIZE, DEFAULT_MODEL
+
+    p.add_argument("scenario", help="built-in name (see `satdrag scenarios`) or path to a TOML file")
+    p.add_argument("--model", default=DEFAULT_MODEL, choices=models)
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override a value of the base scenario")
+    p.add_argument("--chunk", type=_positive_int, default=DEFAULT_CHUNK_SIZE, metavar="N",
+                   help=f"members per chunk, the unit of saved work (default {DEFAULT_CHUNK_SIZE})")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from the chunks saved beside --out")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
 def build_parser():
     from .models import MODELS
 
@@ -198,6 +441,15 @@ def build_parser():
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_run)
+    p = sub.add_parser("compare", help="run every model on one scenario and tabulate them")
+    p.add_argument("scenario", help="built-in name or path to a TOML file")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_compare)
+    p = sub.add_parser("figure", help="redraw the paper's Figure 1 or 2 from the models")
+    p.add_argument("figure", choices=("paper-fig1", "paper-fig2"))
+    p.add_argument("--out", required=True, metavar="FILE.png")
+    p.set_defaults(func=_cmd_figure)
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser("show", help="print a scenario as TOML")
@@ -209,6 +461,32 @@ def build_parser():
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw the phase plane (gamma, d gamma/d tau)")
     p.set_defaults(func=_cmd_attitude)
+    p = sub.add_parser("sweep", help="full factorial grid over scenario keys, to a file")
+    _add_study_options(p, MODELS)
+    p.add_argument("--grid", action="append", required=True, metavar="KEY=START:STOP:NUM",
+                   help="NUM values from START to STOP (both included); repeat for more keys")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="one row per member: .csv, .parquet or .nc")
+    p.set_defaults(func=_cmd_sweep)
+    p = sub.add_parser("montecarlo", help="Monte Carlo over scenario keys")
+    _add_study_options(p, MODELS)
+    p.add_argument("--dist", action="append", required=True, metavar="KEY=normal(MU,SIGMA)",
+                   help="normal(MU,SIGMA), uniform(A,B) or lognormal(MU,SIGMA); repeat for more")
+    p.add_argument("--n", type=_positive_int, required=True, help="number of members")
+    p.add_argument("--seed", type=int, default=0, help="seed of jax.random (default 0)")
+    p.add_argument("--out", metavar="FILE", help="one row per member: .csv, .parquet or .nc")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the lifetime distribution")
+    p.set_defaults(func=_cmd_montecarlo)
+    p = sub.add_parser("fit", help="fit H and the density level to an observed decay")
+    p.add_argument("observations", help="TLE history (.tle/.txt) or CSV (epoch, e, hp_km)")
+    p.add_argument("--scenario", help="built-in name or TOML path: start values, r1, Cx, solver "
+                   "(default: r1 at the first perigee, start from the closed forms)")
+    p.add_argument("--params", default="atmosphere.H_km,vehicle.eps", metavar="KEY,KEY",
+                   help="scenario keys to fit (default atmosphere.H_km,vehicle.eps)")
+    p.add_argument("--model", default="averaged", choices=("averaged", "laplace", "exact"))
+    p.add_argument("--plot", metavar="FILE.png", help="draw observed against fitted decay")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_fit)
     return parser
 
 

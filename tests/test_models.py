@@ -201,3 +201,45 @@ def test_averaged_circular_orbit_and_lateral_force(tmp_path):
 def test_unknown_model_is_refused():
     with pytest.raises(ScenarioError, match="must be one of"):
         models.run("paper-1", model="bogus")
+
+
+def test_cli_compare_json(capsys):
+    import json
+
+    from satdrag_jax.cli import main
+
+    assert main(["compare", "paper-1", "--set", "stop.e=0.3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rows = {r["model"]: r for r in out["models"]}
+    assert set(rows) == {"exact", "averaged", "laplace", "analytic"}
+    assert rows["exact"]["dt_rel"] == 0.0
+    # A short run (e 0.4 -> 0.3, ~1/4 of paper-1): the first approximation's O(eps) error
+    # over fewer revolutions is a larger fraction of the duration (measured 1.7e-3).
+    for m in ("averaged", "laplace", "analytic"):
+        assert abs(rows[m]["dt_rel"]) < 3e-3 and abs(rows[m]["ddrp_km"]) < 0.05
+
+
+def test_cli_compare_says_what_analytic_does_not_cover(capsys):
+    from satdrag_jax.cli import main
+
+    assert main(["compare", "paper-2-lower", "--set", "stop.days=1"]) == 0
+    out = capsys.readouterr().out
+    assert "analytic  not covered: model 'analytic': stop.days is not covered" in out
+
+
+def test_paper_figure_is_drawn(tmp_path):
+    from satdrag_jax.plots import figure_histories, paper_figure
+
+    hist = figure_histories(models_to_run=("averaged",))
+    ends = paper_figure("paper-fig1", str(tmp_path / "f1.png"), hist)
+    assert (tmp_path / "f1.png").stat().st_size > 10_000
+    assert abs(ends["paper-2-raise"]["averaged"][0] - 0.2) < 1e-6  # the history ends on the stop
+    assert abs(ends["paper-2-lower"]["averaged"][2] - 80.0) < 1e-6
+    paper_figure("paper-fig2", str(tmp_path / "f2.png"), hist)
+
+
+def test_cli_figure_rejects_bad_output(tmp_path, capsys):
+    from satdrag_jax.cli import main
+
+    assert main(["figure", "paper-fig1", "--out", str(tmp_path / "x.pdf")]) == 2
+    assert "must be a .png file" in capsys.readouterr().err
