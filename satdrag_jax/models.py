@@ -192,7 +192,10 @@ def _slow_to_result(final, prm: Params, config: Config, model: str) -> Result:
     else:
         from .dynamics import laplace
 
-        inside = lp >= laplace.VALID_LAMBDA_P_BY_CONTROL[config.control]
+        # With a non-isothermal atmosphere the asymptotics use the local scale height at
+        # perigee: an approximation, never reported as inside the validity domain.
+        inside = (lp >= laplace.VALID_LAMBDA_P_BY_CONTROL[config.control]) & (
+            config.atmosphere == "exponential")
     history = None if final.samples is None else _history_dict(final.samples, prm.r1_km)
     return _result(
         prm, final.status, final.revolutions, y[TAU], eccentricity(y), y[P], final.sigma,

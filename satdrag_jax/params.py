@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .atmosphere import Exponential
+from .atmosphere import Exponential, PiecewiseExponential
 from .constants import HOURS_PER_DAY, R_E_KM, hours_to_tau
 from .scenario import SIZE_KEYS, Scenario
 
@@ -59,7 +59,7 @@ class Params(NamedTuple):
     theta0: jnp.ndarray
     i0: jnp.ndarray
     node0: jnp.ndarray
-    atmosphere: Exponential
+    atmosphere: Exponential | PiecewiseExponential
     eps: jnp.ndarray
     cx: jnp.ndarray
     cy: jnp.ndarray
@@ -133,7 +133,8 @@ def build(values: dict, config: Config) -> Params:
     return Params(
         p0=p0, e0=e0, sigma0=f["orbit.sigma0_deg"] * DEG, theta0=f["orbit.theta0_deg"] * DEG,
         i0=f["orbit.i0_deg"] * DEG, node0=f["orbit.node0_deg"] * DEG,
-        atmosphere=Exponential(h=h),
+        atmosphere=(Exponential(h=h) if config.atmosphere == "exponential"
+                    else PiecewiseExponential.standard(r1, R_E_KM)),
         eps=eps, cx=f["vehicle.cx"], cy=f["vehicle.cy"], cn=f["vehicle.cn"], c1=f["vehicle.c1"],
         r1_km=r1, r_earth=r_earth, e_stop=e_stop, rp_stop=rp_stop, tau_stop=tau_stop,
         cutoff=cut, valid=valid & finite,

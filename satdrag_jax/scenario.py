@@ -30,7 +30,7 @@ class ScenarioError(ValueError):
 
 
 CONTROLS = ("none", "perigee-raise", "perigee-lower")
-ATMOSPHERES = ("exponential",)
+ATMOSPHERES = ("exponential", "piecewise-exponential")
 METHODS = ("rk4", "adaptive")
 
 # Mutually exclusive groups: exactly one member of the size group; eps or its three factors.
@@ -99,7 +99,9 @@ SCHEMA: dict[str, dict[str, _Field]] = {
     "atmosphere": {
         "model": _Field(str, "exponential", check=_choice(ATMOSPHERES), doc="density law"),
         "r1_km": _Field(float, 6520.0, check=_POS, doc="characteristic drag radius (geocentric), km"),
-        "H_km": _Field(float, 20.0, check=_POS, doc="density scale height, km"),
+        "H_km": _Field(float, 20.0, check=_POS,
+                       doc="density scale height, km (exponential model; the piecewise model "
+                       "takes its scale heights from its table)"),
     },
     "vehicle": {
         "eps": _Field(float, check=_NONNEG, doc="small parameter rho1*r1*S/(2m), eq. (1.4)"),
