@@ -87,6 +87,10 @@ def _cmd_run(args):
     t0 = time.perf_counter()
     result = run(sc, model=args.model)
     wall = time.perf_counter() - t0
+    if not bool(result.in_validity) and result.status_name != "invalid":
+        print(f"satdrag: warning: model {args.model} used outside its validity: lambda p = "
+              f"{float(result.lambda_p_min):.1f} (see `satdrag compare` for the other models)",
+              file=sys.stderr)
     if args.json:
         out = {"scenario": sc.name, "model": args.model, **result.to_dict(), "wall_s": wall}
         print(json.dumps(out))

@@ -243,3 +243,13 @@ def test_cli_figure_rejects_bad_output(tmp_path, capsys):
 
     assert main(["figure", "paper-fig1", "--out", str(tmp_path / "x.pdf")]) == 2
     assert "must be a .png file" in capsys.readouterr().err
+
+
+def test_cli_warns_outside_validity(capsys):
+    from satdrag_jax.cli import main
+
+    code = main(["run", "paper-1", "--model", "laplace", "--set", "orbit.e0=0.05",
+                 "--set", "orbit.rp0_km=6530", "--set", "stop.e=0.02", "--set", "atmosphere.H_km=60"])
+    assert code == 0
+    err = capsys.readouterr().err
+    assert "warning: model laplace used outside its validity: lambda p = 2.2" in err
