@@ -212,8 +212,6 @@ def analytic_coverage(scenario: Scenario) -> str | None:
     for key in ("stop.days", "stop.perigee_altitude_km"):
         if key in v:
             return f"model 'analytic': {key} is not covered (the closed forms stop at stop.e only)"
-    if v["atmosphere.model"] != "exponential":
-        return "model 'analytic': the closed forms assume the exponential atmosphere (1.3)"
     if v["vehicle.cx"] <= 0.0:
         return "model 'analytic': vehicle.cx must be positive (the closed forms use e as the variable)"
     if v["vehicle.control"] == "perigee-lower":
@@ -231,8 +229,11 @@ def _analytic(prm: Params, config: Config) -> Result:
     from . import analytic as an
     from .dynamics import laplace
 
-    e0, e, h = prm.e0, prm.e_stop, prm.atmosphere.h
+    e0, e = prm.e0, prm.e_stop
     rp0 = prm.p0 / (1.0 + e0)
+    # The closed forms assume the isothermal atmosphere (1.3); with another density law they
+    # use its local scale height at the initial perigee (an approximation, flagged below).
+    h = prm.atmosphere.scale_height(rp0)
     rho0 = prm.atmosphere.density(rp0)
     first = config.analytic_order == 1
     if config.control == "perigee-raise":
@@ -258,8 +259,9 @@ def _analytic(prm: Params, config: Config) -> Result:
     lp = jnp.minimum(lp_start, lp_end)
     status = jnp.where(prm.valid, _prop.STOPPED, _prop.INVALID)
     status = jnp.where((status == _prop.STOPPED) & (rp <= prm.r_earth), _prop.REENTERED, status)
-    return _result(prm, status, jnp.nan, tau, e, p, sigma, inc, node, omega, lp,
-                   lp >= laplace.VALID_LAMBDA_P_BY_CONTROL[config.control])
+    inside = (lp >= laplace.VALID_LAMBDA_P_BY_CONTROL[config.control]) & (
+        config.atmosphere == "exponential")
+    return _result(prm, status, jnp.nan, tau, e, p, sigma, inc, node, omega, lp, inside)
 
 
 def _solve(values: Mapping[str, Any], config: Config, model: str, history: int,

@@ -6,7 +6,7 @@ import pytest
 from satdrag_jax import models
 from satdrag_jax.atmosphere import STANDARD_TABLE, PiecewiseExponential
 from satdrag_jax.constants import R_E_KM
-from satdrag_jax.scenario import ScenarioError, load_scenario
+from satdrag_jax.scenario import load_scenario
 
 R1 = 6520.0
 
@@ -64,8 +64,10 @@ def test_every_model_runs_on_it(runs):
     assert abs(av.drp_km - ex.drp_km) < 0.05
     # Laplace uses the local scale height at perigee: flagged, never "inside validity".
     assert not la.in_validity and av.in_validity
-    with pytest.raises(ScenarioError, match="exponential atmosphere"):
-        models.run(sc, model="analytic")
+    # The closed forms with the local scale height at the initial perigee: flagged too.
+    an = models.run(sc, model="analytic")
+    assert an.status_name == "stopped" and not an.in_validity
+    assert abs(an.t_hours / ex.t_hours - 1.0) < 0.5  # the right order of magnitude only
 
 
 def test_quadrature_converges_despite_the_layer_kinks(runs):
