@@ -67,7 +67,7 @@ def test_every_model_runs_on_it(runs):
     # The closed forms with the local scale height at the initial perigee: flagged too.
     an = models.run(sc, model="analytic")
     assert an.status_name == "stopped" and not an.in_validity
-    assert abs(an.t_hours / ex.t_hours - 1.0) < 0.5  # the right order of magnitude only
+    assert abs(an.t_hours / ex.t_hours - 1.0) < 0.05  # measured 3.2 %: H varies 22-30 km here
 
 
 def test_quadrature_converges_despite_the_layer_kinks(runs):
