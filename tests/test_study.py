@@ -380,19 +380,21 @@ mc.to_parquet(sys.argv[1] + "/mc-sharded.parquet")
 keys = ("atmosphere.H_km", "orbit.e0")
 sc, config, fixed, base = study._prepare(study.load_scenario("paper-1"), keys, "analytic")
 mesh, fn = study._sharded(config, "analytic", keys, tuple(jax.local_devices()))
-x = {k: jax.device_put(np.full(6, v), NamedSharding(mesh, P("member"))) for k, v in base.items()}
+x = {k: jax.device_put(np.full(8, v), NamedSharding(mesh, P("member"))) for k, v in base.items()}
 out = fn(fixed, x)
 shards = sorted((s.device.id, s.data.shape[0]) for s in out.t_hours.addressable_shards)
 print(len(jax.local_devices()), mc.attrs["n_devices"], shards)
 """
 
 
-def test_sharded_over_two_devices_equals_one_device(tmp_path):
-    env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=2")
+@pytest.mark.parametrize("n_devices", [2, 4])
+def test_sharded_over_devices_equals_one_device(tmp_path, n_devices):
+    env = _env(XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices}")
     proc = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT, str(tmp_path)], env=env,
                           check=False, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip().splitlines()[-1] == "2 2 [(0, 3), (1, 3)]"
+    shards = [(i, 8 // n_devices) for i in range(n_devices)]
+    assert proc.stdout.strip().splitlines()[-1] == f"{n_devices} {n_devices} {shards}"
     grid = {"atmosphere.H_km": list(np.linspace(12, 28, 7)), "orbit.e0": [0.35, 0.4]}
     one = study.sweep("paper-1", grid, model=MODEL, chunk_size=5, progress=False)
     assert one.attrs["n_devices"] == 1
