@@ -11,11 +11,17 @@ best fitted as logarithms relative to a reference, ``x = log(value / value0)``
 units), positivity holds by construction, and a start a factor of several away is only a
 shift of order one in ``x``. :func:`propagate_covariance` carries the covariance of ``x`` to
 any function of it (the physical values, a predicted re-entry date) by the delta method.
+
+:func:`fit` is the model-facing fit built on it: a scenario's model (by default the averaged
+one) started from the first observation, compared with the observed eccentricity and perigee
+height at every epoch, the parameters (by default the scale height ``H_km`` and the density
+level ``eps``) adjusted, and the re-entry predicted; :func:`plot_fit` draws it.
 """
 
 from __future__ import annotations
 
 import functools
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
@@ -25,11 +31,18 @@ import numpy as np
 import optax
 
 __all__ = [
+    "DEFAULT_PARAMS",
     "METHODS",
+    "REENTRY_ALTITUDE_KM",
+    "DecayFit",
     "FitResult",
     "LogTransform",
+    "fit",
+    "fit_scenario",
     "least_squares",
+    "plot_fit",
     "propagate_covariance",
+    "start_estimate",
 ]
 
 #: Minimisers offered by :func:`least_squares`.
@@ -424,3 +437,617 @@ def propagate_covariance(fn: Callable[[jax.Array], jax.Array], x, cov):
     g = jnp.reshape(g, (-1, x.shape[0]))
     cov_y = g @ jnp.asarray(cov) @ g.T
     return y, (cov_y[0, 0] if jnp.ndim(y) == 0 else cov_y)
+
+
+# --------------------------------------------------------------------------- fitting a decay
+#
+# The model-facing fit: a scenario's model against observed eccentricity and perigee height.
+
+#: Default parameters of :func:`fit`: the scale height and the density level.
+DEFAULT_PARAMS = ("atmosphere.H_km", "vehicle.eps")
+#: The observed quantities the misfit compares, as named in :class:`Observations`.
+OBSERVED = ("e", "hp_km")
+#: Per-epoch weightings offered by :func:`fit` (see its docstring).
+EPOCH_WEIGHTS = ("span", "equal")
+#: Perigee altitude (km) at which a fitted decay counts as a re-entry. Below about 120 km a
+#: perigee falls in days; at 80 km the drag is tens of times the value at 120 km and the vehicle
+#: comes down within a revolution or two, so the date hardly depends on the exact value
+#: (the model itself takes hours from 120 to 80 km for Kosmos 482).
+REENTRY_ALTITUDE_KM = 80.0
+#: Fewest points of the fitted and predicted curves returned for plotting; they have as many
+#: as there are observations where that is more (one compiled model then serves the curves
+#: and any evaluation at the observation times).
+CURVE_POINTS = 200
+#: Passes of the per-quantity scale estimate (see :func:`fit`, ``sigma``), and the relative
+#: change of the scales at which they stop.
+SIGMA_PASSES = 8
+SIGMA_RTOL = 1e-3
+#: Relative step (in the log-transformed parameters) of the central differences that carry
+#: the parameter covariance to the re-entry date (error ~ step^2 ~ 1e-8, far below need).
+_FD_STEP = 1e-4
+# Stop keys of a scenario, all replaced by the re-entry altitude in a fit.
+_STOP_KEYS = ("stop.e", "stop.perigee_altitude_km", "stop.days")
+
+
+class DecayFit(NamedTuple):
+    """Result of :func:`fit`: a model fitted to an observed decay, and its prediction.
+
+    Attributes:
+        params: fitted values, by scenario key (``"atmosphere.H_km"`` in km, ``"vehicle.eps"``
+            nondimensional, eq. (1.4)).
+        stderr: their 1-sigma uncertainties from the Gauss-Newton curvature (delta method
+            through the log transform), same keys.
+        correlation: correlation matrix of the fitted parameters, ``(n, n)``, order of
+            ``params``.
+        rms: root-mean-square misfit (model minus observed) of each observed quantity,
+            ``{"e": ..., "hp_km": ...}`` (``hp_km`` in km), with the epoch weights of the fit.
+        sigma: the per-quantity scales that divided the misfits.
+        iterations: Levenberg-Marquardt iterations, all passes together.
+        converged: whether the last pass met its convergence test.
+        message: the solver's last message, with any warning about the fit or the prediction.
+        wall_s: wall time of the whole :func:`fit` call (compilation included), s.
+        predicted_reentry_utc: ISO 8601 date (UTC) at which the fitted model, started from
+            the last observation, brings the perigee down to ``reentry_altitude_km``; ``None``
+            when the observations carry no absolute epochs or the model does not get there.
+        reentry_days: that time, days after the last observation (NaN if none).
+        reentry_stderr_days: its 1-sigma uncertainty from the parameter covariance, days.
+        model: the model fitted.
+        scenario: the fitted scenario (initial orbit from the first observation, the fitted
+            values set, stopping at the re-entry altitude).
+        observations: the observations fitted.
+        curves: arrays for plotting: ``t_days``, ``e``, ``hp_km`` of the fitted trajectory
+            from the first to the last observation; ``pred_t_days``, ``pred_e``,
+            ``pred_hp_km`` of the prediction from the last observation to re-entry
+            (``t_days`` from the first observation); ``fit_e``, ``fit_hp_km``: the model at
+            the observation times.
+    """
+
+    params: dict
+    stderr: dict
+    correlation: np.ndarray
+    rms: dict
+    sigma: dict
+    iterations: int
+    converged: bool
+    message: str
+    wall_s: float
+    predicted_reentry_utc: str | None
+    reentry_days: float
+    reentry_stderr_days: float
+    model: str
+    scenario: Any
+    observations: Any
+    curves: dict
+
+    def to_dict(self) -> dict:
+        """Plain, JSON-serialisable summary (the curves and the observations left out)."""
+        obs = self.observations
+        epochs = None
+        if obs.has_epochs:
+            epochs = [np.datetime_as_string(obs.epoch[i], unit="s") + "Z" for i in (0, -1)]
+        return {
+            "params": dict(self.params),
+            "stderr": dict(self.stderr),
+            "correlation": np.asarray(self.correlation).tolist(),
+            "rms": dict(self.rms),
+            "sigma": dict(self.sigma),
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "message": self.message,
+            "wall_s": self.wall_s,
+            "predicted_reentry_utc": self.predicted_reentry_utc,
+            "reentry_days_after_last": _finite_or_none(self.reentry_days),
+            "reentry_stderr_days": _finite_or_none(self.reentry_stderr_days),
+            "model": self.model,
+            "observations": {"source": obs.source, "count": int(obs.t_days.shape[0]),
+                             "first_last_utc": epochs},
+            "scenario": self.scenario.name,
+        }
+
+
+def fit(
+    observations: Any,
+    scenario: Any = None,
+    params: Sequence[str] = DEFAULT_PARAMS,
+    model: str = "averaged",
+    *,
+    start: dict | None = None,
+    sigma: dict | None = None,
+    epoch_weights: str = "span",
+    reentry_altitude_km: float = REENTRY_ALTITUDE_KM,
+    max_iter: int = 100,
+    tol: float = 1e-10,
+) -> DecayFit:
+    """Fit scenario parameters to an observed decay of eccentricity and perigee height.
+
+    The model (``"averaged"`` by default: the first-approximation averaged system, whose slow
+    elements are what SGP4 mean elements in a TLE history also are; ``"laplace"`` is faster
+    and valid while ``lambda p`` stays large; ``"exact"`` works but costs a revolution-by-
+    revolution integration per evaluation) starts from the first observation (``orbit.e0``
+    and ``orbit.hp0_km`` from it) and is sampled at every observation time. The residual is
+
+        r = [ sqrt(w_i) (e_model(t_i) - e_i) / sigma_e,
+              sqrt(w_i) (hp_model(t_i) - hp_i) / sigma_hp ],
+
+    minimised by :func:`least_squares` (Levenberg-Marquardt, forward-mode Jacobians through
+    the integration and its stop event) over the parameters in log variables
+    ``x = log(value / start)`` (:class:`LogTransform`; keys that may be negative, such as
+    ``vehicle.cy``, are fitted linearly in units of their start). After the modelled stop (a
+    run that re-enters before the last observation) the model is held at its final state, so
+    the misfit stays finite and continuous and the solver can climb back.
+
+    Weights:
+
+    - ``sigma`` (per quantity): by default estimated from the fit itself, as the maximum-
+      likelihood scale of each quantity's misfit: the fit is repeated (warm-started; the
+      solver is not recompiled) with ``sigma_q`` set to the weighted rms misfit of ``q`` until
+      the scales settle. For a real satellite the misfit is dominated by what the model
+      leaves out (a density that follows the solar cycle, luni-solar and zonal perturbations
+      of the perigee), not by the TLE noise (about 3e-5 in ``e`` and 0.2 km in perigee height
+      over a dense arc): scales from the noise would let one quantity's systematic misfit
+      swamp the other; scales from the misfit give each quantity the weight its agreement
+      with the model earns. Give ``{"e": ..., "hp_km": ...}`` to fix them instead (for
+      synthetic data, the known noise).
+    - ``epoch_weights``: ``"span"`` (default) weights each observation by the time it stands
+      for, half the gap to each neighbour (normalised to mean 1), so the misfit approximates
+      the time integral of the squared error: a dense arc of a few weeks counts as a few
+      weeks, not as hundreds of independent points (a TLE history is seldom evenly sampled,
+      and model errors are correlated in time). For evenly spaced observations it equals
+      ``"equal"`` but for the two end points, which count half.
+
+    Uncertainties: from the Gauss-Newton curvature ``A = J^T J`` at the solution, as the
+    covariance of a weighted least-squares estimate, ``s^2 A^-1 (J^T W J) A^-1`` (``W`` the
+    epoch weights; with equal weights this is ``s^2 (J^T J)^-1`` of :class:`FitResult`), the
+    variance ``s^2`` estimated from the misfit itself. They assume independent misfits, so
+    where the misfit is systematic (a real satellite) they understate the real uncertainty.
+
+    Re-entry: the fitted model is started again from the last observation (its ``e`` and
+    perigee height, the fitted parameters, the same ``r1``) and run until the perigee falls to
+    ``reentry_altitude_km``; the date's uncertainty is the parameter covariance carried
+    through by the delta method (central differences of the compiled model).
+
+    Args:
+        observations: :class:`~satdrag_jax.observations.Observations` or a path to a TLE or
+            CSV file (:func:`~satdrag_jax.observations.load_observations`).
+        scenario: a :class:`~satdrag_jax.scenario.Scenario`, a built-in name or a TOML path:
+            everything not fitted (``r1``, ``Cx``, the solver) and the start values of the
+            fitted keys. Its initial orbit size and eccentricity are replaced by the first
+            observation, its stops by the re-entry altitude. ``None``: a scenario with
+            ``r1`` at the initial perigee radius (so ``eps = rho_p r_p S / (2 m)`` is the
+            initial perigee density level, eq. (1.4)), ``Cx = 1`` (only ``Cx eps`` is
+            determined by a decay) and start values from El'iasberg's closed forms fitted to
+            the first and last observations (:func:`start_estimate`).
+        params: scenario keys to fit (numeric keys of the schema).
+        model: ``"averaged"``, ``"laplace"`` or ``"exact"`` (``"analytic"`` has no history).
+        start: start values by key, overriding the scenario's.
+        sigma: fixed per-quantity scales ``{"e": ..., "hp_km": ...}``; ``None`` estimates
+            them (above).
+        epoch_weights: ``"span"`` or ``"equal"`` (above).
+        reentry_altitude_km: perigee altitude of re-entry, km (:data:`REENTRY_ALTITUDE_KM`).
+        max_iter, tol: of each :func:`least_squares` pass.
+
+    Returns:
+        :class:`DecayFit`.
+
+    Raises:
+        ScenarioError: bad keys, model, weights, start values or scales; too few
+            observations (``ObservationError``, a ``ValueError``, for unreadable files).
+    """
+    from . import models
+    from .observations import Observations, load_observations
+    from .params import split
+    from .scenario import ScenarioError
+
+    t_wall = time.perf_counter()
+    obs = observations if isinstance(observations, Observations) else load_observations(observations)
+    keys = tuple(params)
+    if not keys:
+        raise ScenarioError("params: give at least one scenario key to fit")
+    if len(set(keys)) != len(keys):
+        raise ScenarioError(f"params = {','.join(keys)}: a key is repeated")
+    if model not in ("averaged", "laplace", "exact"):
+        raise ScenarioError(
+            f"model = {model!r}: fit needs a time history; use 'averaged', 'laplace' or 'exact'"
+        )
+    if epoch_weights not in EPOCH_WEIGHTS:
+        raise ScenarioError(
+            f"epoch_weights = {epoch_weights!r}: must be one of " + ", ".join(EPOCH_WEIGHTS)
+        )
+    n_obs = obs.t_days.shape[0]
+    if 2 * n_obs <= len(keys):
+        raise ScenarioError(
+            f"{obs.source}: {n_obs} observation(s) give {2 * n_obs} residuals for "
+            f"{len(keys)} parameters: too few to fit"
+        )
+    if not (float(reentry_altitude_km) < float(np.min(obs.hp_km))):
+        raise ScenarioError(
+            f"reentry_altitude_km = {reentry_altitude_km!r}: must be below the lowest observed "
+            f"perigee ({float(np.min(obs.hp_km)):.3f} km)"
+        )
+    sc = fit_scenario(obs, scenario, reentry_altitude_km)
+    sc = models._restructure(sc, keys)
+    models._check_model(model, sc)
+    if start:
+        unknown = [k for k in start if k not in keys]
+        if unknown:
+            raise ScenarioError(f"start: {', '.join(unknown)} not among params {','.join(keys)}")
+        sc = sc.replace(**{k: float(v) for k, v in start.items()})
+    config, values = split(sc)
+    if "vehicle.cn" in keys:
+        config = config._replace(lateral=True)
+    value0 = np.array([values[k] for k in keys])
+    is_log = np.array([_positive_key(k) for k in keys])
+    for k, v, lg in zip(keys, value0, is_log):
+        if lg and not v > 0.0:
+            raise ScenarioError(f"{k} = {v!r}: a fitted {k} must start positive")
+
+    w = _epoch_weights(obs.t_days, epoch_weights)
+    fixed_sigma = sigma is not None
+    sig = _check_sigma(sigma) if fixed_sigma else _spread(obs, w)
+    values_j = {k: jnp.asarray(v) for k, v in values.items()}
+    t_hours = jnp.asarray(obs.t_days * 24.0)
+    residual = _residual_fn(config, model, keys)
+
+    def solve(x0, s):
+        sw = jnp.sqrt(jnp.asarray(w))
+        args = (values_j, jnp.asarray(value0), jnp.asarray(is_log), t_hours,
+                jnp.asarray(obs.e), jnp.asarray(obs.hp_km), sw / s[0], sw / s[1])
+        return least_squares(residual, x0, args=args, max_iter=max_iter, tol=tol)
+
+    x = jnp.zeros(len(keys))
+    iterations = 0
+    for _ in range(1 if fixed_sigma else SIGMA_PASSES):
+        res = solve(x, sig)
+        iterations += res.iterations
+        x = res.x
+        misfit = _misfit(res.residual, sig, w, n_obs)
+        rms = np.sqrt(np.sum(w[None, :] * misfit**2, axis=1) / np.sum(w))
+        if fixed_sigma or not np.all(np.isfinite(rms)) or np.any(rms == 0.0):
+            break
+        change = np.max(np.abs(rms / sig - 1.0))
+        sig = rms
+        if change < SIGMA_RTOL:
+            break
+    message = res.message
+    if not fixed_sigma and np.all(np.isfinite(rms)) and change >= SIGMA_RTOL:
+        message += f"; the misfit scales had not settled after {SIGMA_PASSES} passes"
+
+    xv = np.asarray(x)
+    cov_x = _weighted_covariance(res, np.tile(w, 2))
+    fitted = _to_value(xv, value0, is_log)
+    jac_v = np.where(is_log, fitted, np.where(value0 != 0.0, np.abs(value0), 1.0))
+    cov_v = jac_v[:, None] * cov_x * jac_v[None, :]
+    err = np.sqrt(np.diag(cov_v))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov_v / (err[:, None] * err[None, :])
+    fitted_sc = sc.replace(**{k: float(v) for k, v in zip(keys, fitted)})
+
+    # Curves, the re-entry prediction and its uncertainty, from one compiled primal model.
+    model_fn = _curve_fn(config, model)
+    n_curve = max(CURVE_POINTS, n_obs)
+    grid_h = np.linspace(0.0, obs.t_days[-1] * 24.0, n_curve)
+    _, status_fit, e_c, hp_c = _call(model_fn, values, keys, fitted, grid_h)
+    e_c, hp_c = e_c[:-1], hp_c[:-1]
+    fit_e = obs.e + misfit[0]
+    fit_hp = obs.hp_km + misfit[1]
+    pred_values = dict(values, **{"orbit.e0": float(obs.e[-1]),
+                                  "orbit.hp0_km": float(obs.hp_km[-1])})
+
+    def t_reentry(xx):
+        t, status, _, _ = _call(model_fn, pred_values, keys, _to_value(xx, value0, is_log), grid_h)
+        return t if status == _STOPPED_STATUS else np.nan
+
+    t_re_h = t_reentry(xv)
+    t_re_err_h = np.nan
+    pred = {"pred_t_days": np.array([]), "pred_e": np.array([]), "pred_hp_km": np.array([])}
+    if np.isfinite(t_re_h):
+        g = np.empty(len(keys))
+        for j in range(len(keys)):
+            step = np.zeros(len(keys))
+            step[j] = _FD_STEP
+            g[j] = (t_reentry(xv + step) - t_reentry(xv - step)) / (2.0 * _FD_STEP)
+        t_re_err_h = float(np.sqrt(g @ cov_x @ g))
+        # Samples up to just before the stop (the event root may fall a hair earlier in a
+        # run with other sample points), then the stop itself.
+        pred_h = np.linspace(0.0, t_re_h * (1.0 - 1e-9), n_curve)
+        _, _, pe, php = _call(model_fn, pred_values, keys, fitted, pred_h)
+        pred_h = np.append(pred_h, t_re_h)
+        pred = {"pred_t_days": obs.t_days[-1] + pred_h / 24.0, "pred_e": pe, "pred_hp_km": php}
+    else:
+        message += (f"; no re-entry prediction: from the last observation the fitted model "
+                    f"does not bring the perigee down to {reentry_altitude_km:g} km")
+    stopped_early = not np.all(np.isfinite(e_c))
+    if stopped_early or status_fit not in (_STOPPED_STATUS,):
+        message += ("; the fitted trajectory ends before the last observation (re-entry or "
+                    "step limit): the late observations are compared with its final state")
+    reentry_utc = None
+    if obs.has_epochs and np.isfinite(t_re_h):
+        when = obs.epoch[-1] + np.timedelta64(round(t_re_h * 3.6e9), "us")
+        reentry_utc = str(np.datetime_as_string(when, unit="D"))
+    curves = {"t_days": grid_h / 24.0, "e": e_c, "hp_km": hp_c, "fit_e": fit_e,
+              "fit_hp_km": fit_hp, **pred}
+    return DecayFit(
+        params={k: float(v) for k, v in zip(keys, fitted)},
+        stderr={k: float(v) for k, v in zip(keys, err)},
+        correlation=corr,
+        rms={q: float(v) for q, v in zip(OBSERVED, rms)},
+        sigma={q: float(v) for q, v in zip(OBSERVED, sig)},
+        iterations=iterations,
+        converged=bool(res.converged),
+        message=message,
+        wall_s=time.perf_counter() - t_wall,
+        predicted_reentry_utc=reentry_utc,
+        reentry_days=float(t_re_h / 24.0),
+        reentry_stderr_days=float(t_re_err_h / 24.0),
+        model=model,
+        scenario=fitted_sc,
+        observations=obs,
+        curves=curves,
+    )
+
+
+def fit_scenario(obs: Any, scenario: Any = None,
+                 reentry_altitude_km: float = REENTRY_ALTITUDE_KM) -> Any:
+    """The scenario a fit integrates: the initial orbit from the first observation.
+
+    ``orbit.e0`` and ``orbit.hp0_km`` come from the first observation; every stop is replaced
+    by ``stop.perigee_altitude_km = reentry_altitude_km``. With ``scenario=None``: ``r1`` at
+    the initial perigee radius, ``Cx = 1`` and the start values of :func:`start_estimate`.
+    """
+    from .constants import R_E_KM
+    from .scenario import _build, _nested, load_scenario
+
+    e0, hp0 = float(obs.e[0]), float(obs.hp_km[0])
+    if scenario is None:
+        r1 = R_E_KM + hp0
+        est = start_estimate(obs, r1_km=r1)
+        data = {
+            "orbit": {"e0": e0, "hp0_km": hp0},
+            "atmosphere": {"model": "exponential", "r1_km": r1, "H_km": est["atmosphere.H_km"]},
+            "vehicle": {"eps": est["vehicle.eps"], "cx": 1.0},
+            "stop": {"perigee_altitude_km": float(reentry_altitude_km)},
+        }
+        return _build("fit", data, {})
+    sc = load_scenario(scenario)
+    data = _nested({k: v for k, v in sc.values.items() if k not in _STOP_KEYS})
+    data["stop"] = {"perigee_altitude_km": float(reentry_altitude_km)}
+    return _build(sc.name, data, {"orbit.e0": e0, "orbit.hp0_km": hp0})
+
+
+def start_estimate(obs: Any, r1_km: float, cx: float = 1.0) -> dict:
+    """Start values of ``H_km`` and ``eps`` from El'iasberg's closed forms, first order.
+
+    ``H`` from the perigee drop between the first and the last observation, (1.23) to first
+    order (``rp - rp0 = (h/2) ln[e (1 + e0) / (e0 (1 + e))]``); ``eps`` from the time between
+    them, El'iasberg's lifetime formula ((1.26) to first order), with ``r1 = r1_km``. Where
+    the observations do not show a falling perigee and eccentricity (a short arc), ``H = 40``
+    km, typical near 200 km, and ``eps = 1e-6``.
+    """
+    from . import analytic
+    from .constants import R_E_KM, hours_to_tau
+
+    e0, e1 = float(obs.e[0]), float(obs.e[-1])
+    rp0 = (R_E_KM + float(obs.hp_km[0])) / r1_km
+    drop = (float(obs.hp_km[-1]) - float(obs.hp_km[0])) / r1_km
+    per_h = float(analytic.perigee_radius(e1, e0, rp0, 1.0, first_order=True)) - rp0
+    h = drop / per_h if (e1 < e0 and drop < 0.0 and per_h < 0.0) else 40.0 / r1_km
+    h = float(np.clip(h, 5.0 / r1_km, 200.0 / r1_km))
+    tau = float(hours_to_tau(24.0 * float(obs.t_days[-1]), r1_km))
+    if not (e1 < e0 and tau > 0.0):
+        return {"atmosphere.H_km": h * r1_km, "vehicle.eps": 1e-6}
+    rho0 = float(np.exp((1.0 - rp0) / h))
+    tau1 = float(analytic.duration(e1, e0, rp0, rho0, h, 1.0, cx, first_order=True))
+    return {"atmosphere.H_km": h * r1_km, "vehicle.eps": tau1 / tau}
+
+
+def _positive_key(key: str) -> bool:
+    """Whether the schema forbids negative values of ``key`` (then it is fitted in logs)."""
+    from .scenario import SCHEMA
+
+    section, _, name = key.partition(".")
+    field = SCHEMA.get(section, {}).get(name)
+    return field is not None and field.check is not None and field.check(-1.0) is not None
+
+
+def _to_value(x, value0, is_log):
+    """Fit variables to values: ``value0 exp(x)`` (log keys) or ``value0 + |value0| x``."""
+    span = jnp.where(value0 != 0.0, jnp.abs(value0), 1.0)
+    return jnp.where(is_log, value0 * jnp.exp(x), value0 + span * x)
+
+
+def _epoch_weights(t_days: np.ndarray, how: str) -> np.ndarray:
+    """Per-epoch weights, mean 1: equal, or the time each observation stands for."""
+    n = t_days.shape[0]
+    if how == "equal" or n < 2 or t_days[-1] <= 0.0:
+        return np.ones(n)
+    gaps = np.diff(t_days)
+    span = 0.5 * (np.concatenate([[0.0], gaps]) + np.concatenate([gaps, [0.0]]))
+    return span * (n / np.sum(span))
+
+
+def _spread(obs: Any, w: np.ndarray) -> np.ndarray:
+    """First-pass scales: each quantity's weighted standard deviation about its mean."""
+    out = []
+    for q in OBSERVED:
+        v = getattr(obs, q)
+        mean = np.sum(w * v) / np.sum(w)
+        s = float(np.sqrt(np.sum(w * (v - mean) ** 2) / np.sum(w)))
+        out.append(s if s > 0.0 else (1e-4 if q == "e" else 1.0))
+    return np.array(out)
+
+
+def _check_sigma(sigma: dict) -> np.ndarray:
+    from .scenario import ScenarioError
+
+    if set(sigma) != set(OBSERVED):
+        raise ScenarioError(f"sigma = {sigma!r}: give both {OBSERVED[0]!r} and {OBSERVED[1]!r}")
+    out = np.array([float(sigma[q]) for q in OBSERVED])
+    if not np.all(out > 0.0) or not np.all(np.isfinite(out)):
+        raise ScenarioError(f"sigma = {sigma!r}: scales must be positive and finite")
+    return out
+
+
+def _weighted_covariance(res: FitResult, w: np.ndarray) -> np.ndarray:
+    """Covariance of the fit variables for residuals ``r_i = sqrt(w_i) u_i / sigma``.
+
+    With independent misfits ``u_i`` of one variance per quantity, the estimate of a
+    weighted fit has the sandwich covariance ``s^2 A^-1 B A^-1``: ``A = J^T J`` the
+    Gauss-Newton curvature, ``B = J^T diag(w) J``, ``s^2 = sum(r_i^2 / w_i) / (m - n)`` the
+    variance of ``u / sigma``. Equal weights give ``B = A`` and the least-squares covariance
+    ``s^2 A^-1`` itself. ``A^-1`` is taken from :func:`least_squares` (its SVD).
+    """
+    r = np.asarray(res.residual)
+    jac = np.asarray(res.jacobian)
+    m, n = jac.shape
+    cov_ls = np.asarray(res.covariance)
+    s2_ls = float(np.sum(r**2)) / (m - n)
+    a_inv = cov_ls / s2_ls
+    s2 = float(np.sum(r**2 / w)) / (m - n)
+    return s2 * a_inv @ (jac.T @ (w[:, None] * jac)) @ a_inv
+
+
+def _misfit(r, sig, w, n):
+    """``(2, n)`` model minus observed, undone from the weighted residual."""
+    r = np.asarray(r).reshape(2, n)
+    sw = np.sqrt(w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(sw > 0.0, r * sig[:, None] / np.where(sw > 0.0, sw, 1.0), np.nan)
+
+
+def _model_at(values, config, model, t_hours):
+    """A :class:`~satdrag_jax.models.Result` with ``e``, ``hp_km`` sampled at ``t_hours``.
+
+    Traced in every value and in the times (unlike :func:`satdrag_jax.models.as_function`,
+    which bakes them in), so one compilation serves every data set of the same length and
+    every start; differentiated in forward mode directly (the stop event by the implicit-
+    function theorem, inside the integrator).
+    """
+    from . import models
+    from .constants import hours_to_tau
+
+    if model == "exact":
+        out = models._solve(values, config, model, config.max_revolutions)
+        return out._replace(history=models._interpolate_history(out.history, t_hours))
+    tau = hours_to_tau(t_hours, values["atmosphere.r1_km"])
+    return models._solve(values, config, model, 0, tau)
+
+
+def _observed(out):
+    """Model ``e`` and ``hp_km`` at the sample times; after the stop, the final state."""
+    h = out.history
+    return (jnp.where(jnp.isnan(h["e"]), out.e, h["e"]),
+            jnp.where(jnp.isnan(h["hp_km"]), out.hp_km, h["hp_km"]))
+
+
+@functools.lru_cache(maxsize=16)
+def _residual_fn(config, model: str, keys: tuple[str, ...]) -> Callable:
+    """The weighted residual of :func:`fit`, one function object per static configuration
+    (so :func:`least_squares` compiles it once per configuration and data length).
+
+    ``residual(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh)``. Its derivative
+    is taken in ``x`` only (the data are never differentiated): a ``custom_jvp`` whose rule is
+    one jitted value-and-Jacobian, so the Levenberg-Marquardt solver, which linearises at two
+    places (the start and each trial step), traces the model's forward-mode derivative once
+    rather than twice. Tracing, not running, is what a fit of the averaged model spends most
+    of its first second-minutes on; with the persistent compilation cache it is all that is
+    left.
+    """
+
+    def raw(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh):
+        vals = dict(values)
+        fitted = _to_value(x, value0, is_log)
+        for j, k in enumerate(keys):
+            vals[k] = fitted[j]
+        e_m, hp_m = _observed(_model_at(vals, config, model, t_hours))
+        return jnp.concatenate([we * (e_m - e_obs), wh * (hp_m - hp_obs)])
+
+    @jax.jit
+    def value_and_jac(x, *data):
+        return _value_and_jacfwd(lambda z: raw(z, *data), x)
+
+    @jax.custom_jvp
+    def residual(x, *data):
+        return value_and_jac(x, *data)[0]  # one trace serves this and the rule below
+
+    @residual.defjvp
+    def residual_jvp(primals, tangents):
+        x, *data = primals
+        r, jac = value_and_jac(x, *data)
+        return r, jac @ tangents[0]
+
+    return residual
+
+
+@functools.lru_cache(maxsize=16)
+def _curve_fn(config, model: str) -> Callable:
+    """Jitted ``(values, t_hours) -> (t_end_hours, status, e, hp_km)``: the primal model,
+    ``e`` and ``hp_km`` at ``t_hours`` followed by their values at the end of the run."""
+
+    def run(values, t_hours):
+        out = _model_at(values, config, model, t_hours)
+        e = jnp.append(out.history["e"], out.e)
+        hp = jnp.append(out.history["hp_km"], out.hp_km)
+        return out.t_hours, out.status, e, hp
+
+    return jax.jit(run)
+
+
+def _call(fn, values, keys, fitted, t_hours):
+    vals = {k: jnp.asarray(v) for k, v in values.items()}
+    for k, v in zip(keys, np.asarray(fitted)):
+        vals[k] = jnp.asarray(v)
+    t, status, e, hp = fn(vals, jnp.asarray(t_hours))
+    return float(t), int(status), np.asarray(e), np.asarray(hp)  # samples, then the end
+
+
+_STOPPED_STATUS = 0  # satdrag_jax.propagate.STOPPED
+
+
+def _finite_or_none(v):
+    return float(v) if np.isfinite(v) else None
+
+
+def plot_fit(result: DecayFit, path: str) -> None:
+    """Observed against fitted decay: eccentricity and perigee height against time (PNG).
+
+    Needs matplotlib (imported here, with the non-interactive Agg backend). Observations as
+    points, the fitted trajectory as a line, the prediction from the last observation to
+    re-entry dashed.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    obs, c = result.observations, result.curves
+    if obs.has_epochs:
+        t0 = obs.epoch[0]
+
+        def axis(days):
+            return t0 + (np.asarray(days) * 86400e6).astype("timedelta64[us]")
+    else:
+
+        def axis(days):
+            return np.asarray(days)
+
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8.0, 6.5))
+    for ax, q, label in ((axes[0], "e", "eccentricity"), (axes[1], "hp_km", "perigee height, km")):
+        ax.plot(axis(obs.t_days), getattr(obs, q), ".", ms=4, color="k", label="observed")
+        ax.plot(axis(c["t_days"]), c[q], "-", color="C0", label=f"fitted ({result.model})")
+        if c["pred_t_days"].size:
+            ax.plot(axis(c["pred_t_days"]), c[f"pred_{q}"], "--", color="C3",
+                    label="prediction")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    text = ", ".join(f"{k.split('.')[-1]} = {v:.4g} ± {result.stderr[k]:.2g}"
+                     for k, v in result.params.items())
+    title = f"{obs.source}: {text}"
+    if result.predicted_reentry_utc:
+        title += f"\nre-entry (perigee {result.scenario['stop.perigee_altitude_km']:g} km) "
+        title += f"{result.predicted_reentry_utc} ± {result.reentry_stderr_days:.0f} d"
+    axes[0].set_title(title, fontsize=9)
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("UTC" if obs.has_epochs else "days since the first observation")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
