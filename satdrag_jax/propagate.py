@@ -26,6 +26,7 @@ from jax import lax
 
 from . import kepler
 from .dynamics import exact
+from .dynamics.averaged import arc_half_width
 from .dynamics.exact import DELTA, INC, NODE, TAU, Forces, K, P, Q
 from .integrate import adaptive_segment, rk4_segment, rk4_step
 from .params import Config, Params
@@ -96,13 +97,7 @@ def _lift(config: Config, prm: Params, after_perigee: bool):
 
 def _cutoff_angle(y, prm: Params):
     """Half-width ``theta_c`` of the drag arc around perigee (pi when drag acts everywhere)."""
-    e = exact.eccentricity(y)
-    p = y[P]
-    rp = p / (1.0 + e)
-    rc = prm.atmosphere.cutoff_radius(rp, prm.cutoff)
-    safe_e = jnp.where(e > 0.0, e, 1.0)
-    cos_c = jnp.where(e > 0.0, (p / rc - 1.0) / safe_e, -2.0)
-    return jnp.where(cos_c <= -1.0, jnp.pi, jnp.arccos(jnp.clip(cos_c, -1.0, 1.0)))
+    return arc_half_width(y, prm.atmosphere, prm.cutoff)
 
 
 def _align(rates, L, y, target_theta, sigma_ref, args):

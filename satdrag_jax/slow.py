@@ -46,10 +46,9 @@ class SlowFinal(NamedTuple):
 
 def lift_pair(config: Config, prm: Params):
     """``(Cy before perigee, Cy after perigee)``: constant, or the switched laws (2.1), (2.9)."""
-    if config.control == "none":
-        return prm.cy, prm.cy
-    sign = 1.0 if config.control == "perigee-raise" else -1.0
-    return sign * prm.c1, -sign * prm.c1
+    from .propagate import _lift
+
+    return _lift(config, prm, after_perigee=False), _lift(config, prm, after_perigee=True)
 
 
 def averaged_rates(config: Config, prm: Params, nodes: int) -> Callable:
