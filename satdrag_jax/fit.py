@@ -450,9 +450,9 @@ OBSERVED = ("e", "hp_km")
 #: Per-epoch weightings offered by :func:`fit` (see its docstring).
 EPOCH_WEIGHTS = ("span", "equal")
 #: Perigee altitude (km) at which a fitted decay counts as a re-entry. Below about 120 km a
-#: perigee falls in days; at 80 km the drag is tens of times the value at 120 km and the vehicle
-#: comes down within a revolution or two, so the date hardly depends on the exact value
-#: (the model itself takes hours from 120 to 80 km for Kosmos 482).
+#: perigee falls within a day; at 80 km the drag is tens of times the value at 120 km and the
+#: vehicle comes down within a revolution or two, so the date hardly depends on the exact value
+#: (the fitted Kosmos 482 model goes from 120 km to 80 km in under a day).
 REENTRY_ALTITUDE_KM = 80.0
 #: Fewest points of the fitted and predicted curves returned for plotting; they have as many
 #: as there are observations where that is more (one compiled model then serves the curves
@@ -635,7 +635,7 @@ def fit(
     """
     from . import models
     from .observations import Observations, load_observations
-    from .params import split
+    from .params import build, split
     from .scenario import ScenarioError
 
     t_wall = time.perf_counter()
@@ -667,6 +667,13 @@ def fit(
     sc = fit_scenario(obs, scenario, reentry_altitude_km)
     sc = models._restructure(sc, keys)
     models._check_model(model, sc)
+    if "vehicle.eps" in keys and "vehicle.eps" not in sc.values:  # given as its factors
+        sc = sc.replace(**{"vehicle.eps": float(build(*reversed(split(sc))).eps)})
+    missing = [k for k in keys if k not in sc.values]
+    if missing:
+        raise ScenarioError(
+            f"params: {', '.join(missing)} not set in the scenario (a fit replaces its stops)"
+        )
     if start:
         unknown = [k for k in start if k not in keys]
         if unknown:
@@ -726,7 +733,7 @@ def fit(
     model_fn = _curve_fn(config, model)
     n_curve = max(CURVE_POINTS, n_obs)
     grid_h = np.linspace(0.0, obs.t_days[-1] * 24.0, n_curve)
-    _, status_fit, e_c, hp_c = _call(model_fn, values, keys, fitted, grid_h)
+    _, _, e_c, hp_c = _call(model_fn, values, keys, fitted, grid_h)
     e_c, hp_c = e_c[:-1], hp_c[:-1]
     fit_e = obs.e + misfit[0]
     fit_hp = obs.hp_km + misfit[1]
@@ -747,17 +754,19 @@ def fit(
             step[j] = _FD_STEP
             g[j] = (t_reentry(xv + step) - t_reentry(xv - step)) / (2.0 * _FD_STEP)
         t_re_err_h = float(np.sqrt(g @ cov_x @ g))
-        # Samples up to just before the stop (the event root may fall a hair earlier in a
-        # run with other sample points), then the stop itself.
-        pred_h = np.linspace(0.0, t_re_h * (1.0 - 1e-9), n_curve)
+        # Samples up to just before the stop, then the stop itself. With other sample points
+        # the solver's steps differ and the event root moves by ~ its tolerance, so a sample
+        # may fall after the stop of this run: it is NaN and left out.
+        pred_h = np.linspace(0.0, t_re_h * (1.0 - 1e-6), n_curve)
         _, _, pe, php = _call(model_fn, pred_values, keys, fitted, pred_h)
         pred_h = np.append(pred_h, t_re_h)
+        keep = np.isfinite(pe)
+        pred_h, pe, php = pred_h[keep], pe[keep], php[keep]
         pred = {"pred_t_days": obs.t_days[-1] + pred_h / 24.0, "pred_e": pe, "pred_hp_km": php}
     else:
         message += (f"; no re-entry prediction: from the last observation the fitted model "
                     f"does not bring the perigee down to {reentry_altitude_km:g} km")
-    stopped_early = not np.all(np.isfinite(e_c))
-    if stopped_early or status_fit not in (_STOPPED_STATUS,):
+    if not np.all(np.isfinite(e_c)):
         message += ("; the fitted trajectory ends before the last observation (re-entry or "
                     "step limit): the late observations are compared with its final state")
     reentry_utc = None

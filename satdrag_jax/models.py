@@ -476,7 +476,7 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
     keys = tuple(params)
     if "vehicle.cn" in keys:
         config = config._replace(lateral=True)
-    fixed = {k: jnp.asarray(x) for k, x in values.items() if k not in keys}
+    fixed = {k: np.asarray(x) for k, x in values.items() if k not in keys}  # not jnp: no tracers
     if t_hours is not None:
         t_hours = np.asarray(t_hours, dtype=np.float64)
         if t_hours.ndim != 1 or t_hours.size == 0 or np.any(np.diff(t_hours) < 0) or t_hours[0] < 0:

@@ -31,7 +31,8 @@ from satdrag_jax.params import split
 KOSMOS = Path(sd.__file__).parent / "data" / "kosmos482_6073.tle"
 slow = pytest.mark.skipif(
     not os.environ.get("SATDRAG_SLOW_TESTS"),
-    reason="compiles the averaged model (minutes on two cores); set SATDRAG_SLOW_TESTS=1",
+    reason="compiles the averaged or exact model's derivatives (minutes on two cores); set "
+    "SATDRAG_SLOW_TESTS=1",
 )
 
 # --------------------------------------------------------------------------- item 1: gradients
@@ -116,6 +117,7 @@ def test_lifetime_gradient_matches_central_differences_in_both_modes(model, stop
     # Reverse mode is the transpose of the same forward-mode Jacobian (custom_jvp): equal.
     np.testing.assert_allclose(rev, fwd, rtol=1e-12, atol=0.0)
     if model == "analytic":  # cheap: jax.jacfwd and jax.grad themselves as well
+        # Built inside jit as well: as_function must not capture tracers in its constants.
         t = jax.jit(lambda x: sd.as_function(
             sd.load_scenario("paper-1", **{"stop.e": 0.3}), GRAD_KEYS[:3], "analytic")(x).t_hours)
         np.testing.assert_allclose(jax.jacfwd(t)(x), fwd, rtol=1e-12)
@@ -256,6 +258,8 @@ def test_kosmos482_converges_from_a_start_50_percent_away():
     curves = res.curves
     assert curves["t_days"][-1] == pytest.approx(obs.t_days[-1])
     assert curves["pred_hp_km"][-1] == pytest.approx(F.REENTRY_ALTITUDE_KM, abs=1e-6)
+    assert np.all(np.isfinite(curves["pred_hp_km"])) and curves["pred_hp_km"].size > 100
+    assert np.all(np.diff(curves["pred_hp_km"]) < 0.0)  # drag only lowers the perigee
     assert curves["fit_e"][0] == pytest.approx(obs.e[0], abs=1e-12)  # starts on the first
 
 
