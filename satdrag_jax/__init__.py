@@ -18,6 +18,7 @@ Public API:
 """
 
 from .attitude import plot_phase_plane, run_attitude
+from .control import optimize_control
 from .dynamics.attitude import stationary_regimes
 from .fit import least_squares
 from .models import MODELS, STATUS_NAMES, Result, as_function, run, run_batch
@@ -39,6 +40,7 @@ __all__ = [
     "load_observations",
     "load_scenario",
     "monte_carlo",
+    "optimize_control",
     "plot_phase_plane",
     "run",
     "run_attitude",

@@ -23,6 +23,8 @@ node, omega - sigma)``; the averaged system is smooth through ``e = 0``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -56,7 +58,7 @@ def arc_half_width(y, atmosphere, cutoff):
 
 
 def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, lateral: bool,
-          nodes: int = DEFAULT_NODES):
+          nodes: int = DEFAULT_NODES, lift: Callable | None = None):
     """Averaged right-hand sides ``<dy/dtau>`` over one unperturbed revolution.
 
     Args:
@@ -68,6 +70,12 @@ def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, la
         cutoff: the drag arc ends where density < ``exp(-cutoff)`` x the perigee density.
         lateral: static; whether the lateral-force rates (3.1) are computed.
         nodes: static; Gauss-Legendre nodes per half-revolution.
+        lift: static; optional lift schedule ``cy(theta)`` of the true anomaly ``theta`` in
+            ``(-pi, pi]`` (rad, 0 at perigee, negative before it), vectorised over an array of
+            ``theta``. When given it replaces ``forces_before.cy`` and ``forces_after.cy`` at
+            every quadrature node. The lift acts in proportion to the density, so the drag-arc
+            rule integrates it as it does the drag; a schedule that switches sign inside the
+            arc is integrated only to the rule's accuracy for a non-smooth integrand.
 
     Returns:
         ``<dy/dtau>``, shape ``(7,)``; its ``tau`` entry is 1.
@@ -89,7 +97,13 @@ def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, la
         # L = sigma + sign * theta.
         cos_l = cs * cos_th - sign * sn * sin_th
         sin_l = sn * cos_th + sign * cs * sin_th
-        f = jax.vmap(lambda c, s_: exact.rates_tau_cs(c, s_, y, forces, atmosphere, lateral))(cos_l, sin_l)
+        # The true anomaly of a node is sign * theta; a schedule sets Cy node by node.
+        cy = forces.cy if lift is None else lift(sign * theta)
+
+        def at_node(c, s_, cy_):
+            return exact.rates_tau_cs(c, s_, y, forces._replace(cy=cy_), atmosphere, lateral)
+
+        f = jax.vmap(at_node, in_axes=(0, 0, None if lift is None else 0))(cos_l, sin_l, cy)
         return weight @ f
 
     out = half(1.0, forces_after) + half(-1.0, forces_before)
