@@ -47,6 +47,18 @@ def _setup_jax():
             pass  # an unwritable cache only costs compile time
 
 
+def _host_devices():
+    """One host device per core for a study (its members are split over the local devices).
+
+    XLA_FLAGS is read when JAX's backend starts, so this acts in a fresh ``satdrag`` process;
+    a device count the user put in XLA_FLAGS is kept, and accelerators are not affected.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    cores = os.cpu_count() or 1
+    if cores > 1 and "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
+
+
 def _parse_sets(items):
     from .scenario import ScenarioError
 
@@ -324,6 +336,7 @@ def _run_study(kind, args):
         _check_plot(args.plot)
     if args.out is not None:
         study.check_out_path(args.out)
+    _host_devices()
     _setup_jax()
 
     def stop(signum, frame):

@@ -3,8 +3,9 @@
 Nothing here knows about satellites. A right-hand side is ``f(x, y, args) -> dy/dx`` on a 1-D
 state array ``y``; an event is ``g(y) -> scalar``, positive while the integration may go on,
 crossing to ``<= 0`` where it must stop. The stop is located inside the step where it happens
-(the state there is re-stepped from the step start, so the endpoint has the integrator's own
-accuracy), and the endpoint is differentiated by the implicit-function theorem.
+(re-stepped from the step start by the fixed-step scheme, read from the dense output by the
+adaptive one, so the endpoint has the integrator's own accuracy), and the endpoint is
+differentiated by the implicit-function theorem.
 """
 
 from __future__ import annotations
@@ -200,11 +201,8 @@ _DP5_E = (  # b - b_hat: the local error estimate
 )
 
 
-def dopri5_step(f: Callable, x, y, h, args, k1=None):
-    """One Dormand-Prince 5(4) step: ``(y_new, error_estimate, f(x + h, y_new))``.
-
-    ``k1 = f(x, y)`` may be passed in (first same as last: the previous step's last stage).
-    """
+def _dopri5_stages(f: Callable, x, y, h, args, k1=None):
+    """The seven Dormand-Prince stages ``k_i`` of a step (the last at the new solution)."""
     ks = [f(x, y, args) if k1 is None else k1]
     for c, row in zip(_DP5_C[1:], _DP5_A[1:]):
         yi = y
@@ -212,10 +210,42 @@ def dopri5_step(f: Callable, x, y, h, args, k1=None):
             if a != 0.0:
                 yi = yi + (h * a) * k
         ks.append(f(x + c * h, yi, args))
+    return ks
+
+
+def dopri5_step(f: Callable, x, y, h, args, k1=None):
+    """One Dormand-Prince 5(4) step: ``(y_new, error_estimate, f(x + h, y_new))``.
+
+    ``k1 = f(x, y)`` may be passed in (first same as last: the previous step's last stage).
+    """
+    ks = _dopri5_stages(f, x, y, h, args, k1)
     # The seventh stage is evaluated at the fifth-order solution itself (b = a[6]).
     y_new = y + h * sum(b * k for b, k in zip(_DP5_B, ks) if b != 0.0)
     err = h * sum(e * k for e, k in zip(_DP5_E, ks) if e != 0.0)
     return y_new, err, ks[-1]
+
+
+#: Dense output of the Dormand-Prince pair (Shampine 1986; Hairer, Norsett & Wanner, Solving
+#: ODEs I, sec. II.6): ``y(x + theta h) = y + h sum_i k_i sum_j P[i][j] theta^(j+1)``, fourth
+#: order in ``h``, equal to the fifth-order solution at ``theta = 1`` (each row sums to ``b_i``).
+_DP5_DENSE = (
+    (1.0, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432),
+    (0.0, 0.0, 0.0, 0.0),
+    (0.0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799),
+    (0.0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072),
+    (0.0, 127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632),
+    (0.0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844),
+    (0.0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423),
+)
+
+
+def dopri5_dense(y, h, ks, s):
+    """The state at ``s`` (``0 <= s <= h``) into a step of length ``h`` from ``y`` with stages
+    ``ks``, by the dense output :data:`_DP5_DENSE`: no evaluation of the right-hand side."""
+    theta = s / jnp.where(h != 0.0, h, 1.0)
+    powers = (theta, theta * theta, theta ** 3, theta ** 4)
+    return y + h * sum(sum(c * t for c, t in zip(row, powers)) * k
+                       for row, k in zip(_DP5_DENSE, ks) if any(row))
 
 
 class AdaptiveSolution(NamedTuple):
@@ -250,7 +280,7 @@ def solve_adaptive(
     [0.2, 5]) on the RMS norm of the error scaled by ``atol + rtol |y|``. The step sizes are
     held constant under differentiation (the derivative is that of the discrete scheme on its
     grid). The event is checked after each accepted step and located inside that step by
-    :func:`locate_event` (re-stepped from the step start), so the end point has the
+    :func:`locate_event` on the step's fourth-order dense output, so the end point has the
     accuracy of one step and the implicit-function derivative. Steps are shortened to land
     exactly on the sample points, where the state is recorded.
 
@@ -357,8 +387,11 @@ def solve_adaptive(
         crossed = g1 <= 0.0
         frac = jnp.where(crossed, g0 / jnp.where(crossed, g0 - g1, 1.0), jnp.inf)
         j = jnp.argmin(frac)
-        k_prev = f(c.x_prev, c.y_prev, args)
-        s, y = locate_event(lambda yy, s: dopri5_step(f, c.x_prev, yy, s, args, k_prev)[0],
+        # On the step's fourth-order dense output: its stages once, then no evaluation of f.
+        # Re-stepping from the step start cost a whole step per iteration and a copy of f per
+        # call site: 5x the run time and the compile time of the averaged model's batch.
+        ks = _dopri5_stages(f, c.x_prev, c.y_prev, c.h_prev, args)
+        s, y = locate_event(lambda yy, s: dopri5_dense(yy, c.h_prev, ks, s),
                             lambda yy: events(yy)[j], c.y_prev, c.h_prev,
                             iterations=refine_iterations)
         return c.x_prev + s, y

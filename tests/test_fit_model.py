@@ -49,9 +49,13 @@ X_STOP_PERIGEE = (20.0, 1e-3, 0.0, 150.0)
 # Central-difference steps (relative) and tolerances, from a step study (rel step: error of
 # the H and eps derivatives, both stops, worst case):
 #   analytic  1e-2: 1.6e-4  1e-3: 1.6e-6  1e-4: 1.6e-8  1e-5: 1.7e-10  (truncation ~ step^2)
-#   laplace   1e-2: 1.9e-4  1e-3: 2.3e-6  1e-4: 4.6e-7  1e-5: 4.3e-7   (floor: solver tolerance
-#   averaged  1e-2: 1.9e-4  1e-3: 2.3e-6  1e-4: 4.8e-7  1e-5: 4.8e-7    amplified at the slow
-#                                                                      perigee-stop crossing)
+#   laplace   1e-3: 2.0e-5  1e-4: 1.8e-5  1e-5: 1.8e-5                 (floor: the stop is located
+#                                                                      on the solver's dense output,
+#                                                                      whose error ~ 200 rtol here
+#                                                                      is held fixed under
+#                                                                      differentiation; re-stepping
+#                                                                      gave 4.6e-7 at 5x the cost)
+#   averaged  1e-2: 1.9e-4  1e-3: 2.3e-6  1e-4: 4.8e-7  1e-5: 4.8e-7    (before the dense output)
 #   exact     1e-4: 1.1e-2  1e-5: 1.0e-4  1e-6: 3.5e-6  1e-7: 2.6e-5   (truncation ~ step^2,
 #             then round-off; steps >= 1e-3 straddle a jump of t_stop by a whole revolution)
 # The exact model's e(t) and rp(t) are staircases (they change only in the perigee pulse),
@@ -61,8 +65,8 @@ X_STOP_PERIGEE = (20.0, 1e-3, 0.0, 150.0)
 # The tolerances leave a factor 10 over the errors at the chosen step.
 FD = {
     "analytic": (1e-4, 2e-7),
-    "laplace": (1e-4, 5e-6),
-    "averaged": (1e-4, 5e-6),
+    "laplace": (1e-4, 5e-5),
+    "averaged": (1e-4, 5e-5),
     "exact": (1e-6, 3e-5),
 }
 
@@ -131,9 +135,10 @@ def test_lifetime_gradient_matches_central_differences_in_both_modes(model, stop
     assert fwd[0] < 0.0 and fwd[1] < 0.0  # a thicker or denser atmosphere shortens the life
     if model != "exact":
         # The averaged systems are linear in eps (dy/dtau = eps F(y)): t_stop = T(y0) / eps
-        # exactly, so d t / d eps = -t / eps. The adaptive solvers hold their step sizes
-        # fixed under differentiation, which costs O(rtol) of this identity.
-        np.testing.assert_allclose(fwd[1], -t0 / float(x[1]), rtol=1e-6)
+        # exactly, so d t / d eps = -t / eps. The adaptive solvers hold their step sizes (and
+        # the dense output locating the stop) fixed under differentiation, which costs O(rtol)
+        # of this identity: 2e-5 measured on both stops (rtol 1e-7, see FD above).
+        np.testing.assert_allclose(fwd[1], -t0 / float(x[1]), rtol=5e-5)
     # Implicit-function derivative of the event itself: the active stop has a finite,
     # nonzero sensitivity, the inactive one none.
     if n > 2:

@@ -30,7 +30,7 @@ FLOAT_FIELDS = [f for f in models.RESULT_FIELDS if f not in ("status", "in_valid
 
 def _env(**extra):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    env.update({"SATDRAG_CACHE_DIR": "off", "JAX_PLATFORMS": "cpu"}, **extra)
+    env.update({"JAX_PLATFORMS": "cpu"}, **extra)  # SATDRAG_CACHE_DIR: see conftest
     return env
 
 
