@@ -8,10 +8,17 @@ law's parameters:
   exp(-x)``, used to pass the drag-free part of an orbit in closed form. For the default
   ``x = 40`` the neglected density is below ``4e-18`` of the perigee density, under the
   float64 round-off of the perigee pulse it would be added to.
+- ``scale_height(r, atm)``: the local scale height ``-1 / (d ln rho / dr)`` over ``r1``.
+
+The laws: :class:`Exponential` (isothermal, eq. (1.3)), :class:`PiecewiseExponential` (a
+standard table, ``ln rho`` piecewise linear) and :class:`TabulatedLogSpline` (``ln rho`` a
+cubic spline, here the global-mean NRLMSIS 2.1 profile of :func:`msis_table`, tabulated once
+per solar and geomagnetic activity with the optional package ``pymsis``).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -117,3 +124,343 @@ class PiecewiseExponential(NamedTuple):
         j = jnp.clip(jnp.searchsorted(self.r_nodes, r, side="right") - 1, 0, self.r_nodes.shape[0] - 2)
         dr = self.r_nodes[j + 1] - self.r_nodes[j]
         return -dr / (self.ln_rho_nodes[j + 1] - self.ln_rho_nodes[j])
+
+
+class TabulatedLogSpline(NamedTuple):
+    """A tabulated atmosphere: ``ln rho`` a cubic Hermite spline in ``r``.
+
+    Between nodes ``ln rho`` is the cubic with the tabulated values and slopes at both ends, so
+    ``ln rho`` and the local scale height ``H = -1 / (d ln rho / dr)`` are continuous (and
+    differentiable) in ``r``; with the slopes of :func:`spline_slopes` (the clamped cubic
+    spline) ``ln rho`` is twice continuously differentiable. Beyond the end nodes ``ln rho`` continues linearly with the end
+    slope: a constant scale height (below the lowest node only inside the Earth's re-entry
+    region, above the top node where the density is negligible against the perigee's).
+
+    Attributes:
+        r_nodes: node radii over ``r1``, increasing.
+        ln_rho_nodes: ``ln(rho / rho(r1))`` at the nodes.
+        slope_nodes: ``d ln rho / dr`` at the nodes (``r`` in units of ``r1``), negative.
+    """
+
+    r_nodes: jnp.ndarray
+    ln_rho_nodes: jnp.ndarray
+    slope_nodes: jnp.ndarray
+
+    @classmethod
+    def from_km(cls, r_km, ln_rho, slope_per_km, r1_km):
+        """The spline of a table in km normalised at ``r1`` (traceable in ``r1_km``).
+
+        Args:
+            r_km: node radii (geocentric), km, increasing.
+            ln_rho: ``ln`` of the density at the nodes (any unit: it is normalised at ``r1``).
+            slope_per_km: ``d ln rho / dr`` at the nodes, per km.
+            r1_km: the drag radius, km.
+        """
+        unscaled = cls(jnp.asarray(r_km) / r1_km, jnp.asarray(ln_rho),
+                       jnp.asarray(slope_per_km) * r1_km)
+        return unscaled._replace(ln_rho_nodes=unscaled.ln_rho_nodes - unscaled.ln_density(1.0))
+
+    def _interval(self, r):
+        """Index ``j`` of the interval ``[r_j, r_{j+1}]`` holding ``r`` (clamped to the table)."""
+        # A comparison against every node (a few hundred): no loop inside the integrators'.
+        j = jnp.searchsorted(self.r_nodes, r, side="right", method="compare_all") - 1
+        return jnp.clip(j, 0, self.r_nodes.shape[0] - 2)
+
+    def _hermite(self, r):
+        """Value and slope of the cubic piece at ``r`` (inside the table)."""
+        j = self._interval(r)
+        r0, h = self.r_nodes[j], self.r_nodes[j + 1] - self.r_nodes[j]
+        y0, y1 = self.ln_rho_nodes[j], self.ln_rho_nodes[j + 1]
+        m0, m1 = self.slope_nodes[j] * h, self.slope_nodes[j + 1] * h
+        t = (r - r0) / h
+        # Cubic Hermite basis: y = y0 h00 + m0 h10 + y1 h01 + m1 h11.
+        t2 = t * t
+        value = y0 + t * (m0 + t * (3.0 * (y1 - y0) - 2.0 * m0 - m1 + t * (2.0 * (y0 - y1) + m0 + m1)))
+        dvalue_dt = m0 + 2.0 * t * (3.0 * (y1 - y0) - 2.0 * m0 - m1) + 3.0 * t2 * (2.0 * (y0 - y1) + m0 + m1)
+        return value, dvalue_dt / h
+
+    def _value_and_slope(self, r):
+        """``ln rho`` and ``d ln rho / dr`` at ``r``, continued linearly beyond the end nodes."""
+        inside = jnp.clip(r, self.r_nodes[0], self.r_nodes[-1])
+        value, slope = self._hermite(inside)
+        return value + slope * (r - inside), slope
+
+    def ln_density(self, r):
+        """``ln(rho / rho(r1))`` at nondimensional radius ``r``."""
+        return self._value_and_slope(r)[0]
+
+    def log_density_slope(self, r):
+        """``d ln rho / dr`` at nondimensional radius ``r`` (the end slope beyond the table)."""
+        return self._value_and_slope(r)[1]
+
+    def density(self, r):
+        """Density over ``rho(r1)`` at nondimensional radius ``r``."""
+        return jnp.exp(self.ln_density(r))
+
+    def cutoff_radius(self, rp, x):
+        """Radius where the density has fallen by ``exp(-x)`` from its value at ``rp``.
+
+        The node-wise linear inverse (exact beyond the top node, where ``ln rho`` is linear)
+        refined by one Newton step on the spline; ``ln rho`` is strictly decreasing
+        (:func:`log_spline_table` checks it). The step leaves an error quadratic in the
+        linear inverse's (measured under 2e-8 in ``ln rho``), and a derivative in ``rp``
+        close to the exact one: enough for a radius where the density is ``exp(-x)`` of the
+        perigee's.
+        """
+        target = self.ln_density(rp) - x
+        top_r, top_y, top_m = self.r_nodes[-1], self.ln_rho_nodes[-1], self.slope_nodes[-1]
+        r = jnp.where(target < top_y, top_r + (target - top_y) / top_m,
+                      jnp.interp(-target, -self.ln_rho_nodes, self.r_nodes))
+        value, slope = self._value_and_slope(r)
+        return r - (value - target) / slope
+
+    def scale_height(self, r):
+        """Local scale height over ``r1``: ``-1 / (d ln rho / dr)``, continuous in ``r``."""
+        return -1.0 / self.log_density_slope(r)
+
+
+class LogDensityTable(NamedTuple):
+    """A density profile tabulated in altitude (NumPy arrays, read-only).
+
+    Attributes:
+        alt_km: node altitudes above ``R_E``, km, increasing.
+        ln_rho: ``ln`` of the density at the nodes, ``rho`` in kg/m^3.
+        slope_per_km: ``d ln rho / dh`` at the nodes, per km (those of the clamped spline).
+    """
+
+    alt_km: object
+    ln_rho: object
+    slope_per_km: object
+
+
+def spline_slopes(x, y):
+    """Node slopes of the clamped cubic spline through ``(x, y)`` (NumPy, at table time).
+
+    The interior slopes make the piecewise cubic Hermite interpolant twice continuously
+    differentiable (the tridiagonal system of the C2 spline); each end slope is that of the
+    cubic through the four end nodes, so the spline keeps its fourth-order accuracy up to the
+    ends (the "natural" end condition, zero curvature, would be wrong to second order there).
+    """
+    import numpy as np
+
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    n = x.size
+    if n < 4:
+        raise ValueError(f"spline table: {n} nodes; at least 4 are needed")
+    h = np.diff(x)
+    d = np.diff(y) / h
+
+    def end_slope(xs, ys):
+        return np.polynomial.polynomial.polyfit(xs - xs[0], ys, 3)[1]
+
+    m = np.empty(n)
+    m[0] = end_slope(x[:4], y[:4])
+    m[-1] = end_slope(x[::-1][:4], y[::-1][:4])
+    # Rows i = 1..n-2: h_i m_{i-1} + 2 (h_{i-1} + h_i) m_i + h_{i-1} m_{i+1}
+    #                  = 3 (h_i d_{i-1} + h_{i-1} d_i).
+    lower, diag, upper = h[1:].copy(), 2.0 * (h[:-1] + h[1:]), h[:-1].copy()
+    rhs = 3.0 * (h[1:] * d[:-1] + h[:-1] * d[1:])
+    rhs[0] -= lower[0] * m[0]
+    rhs[-1] -= upper[-1] * m[-1]
+    # Thomas algorithm (the system is diagonally dominant).
+    for i in range(1, n - 2):
+        w = lower[i] / diag[i - 1]
+        diag[i] -= w * upper[i - 1]
+        rhs[i] -= w * rhs[i - 1]
+    inner = np.empty(n - 2)
+    inner[-1] = rhs[-1] / diag[-1]
+    for i in range(n - 4, -1, -1):
+        inner[i] = (rhs[i] - upper[i] * inner[i + 1]) / diag[i]
+    m[1:-1] = inner
+    return m
+
+
+def log_spline_table(alt_km, ln_rho) -> LogDensityTable:
+    """A :class:`LogDensityTable` from node values, with the clamped spline's slopes.
+
+    Raises:
+        ValueError: if the nodes do not increase, or the spline's ``ln rho`` is not strictly
+            decreasing on every interval (Fritsch-Carlson: its node slopes ``m`` and secant
+            ``d`` satisfy ``m < 0`` and ``(m_j / d)^2 + (m_{j+1} / d)^2 <= 9``), which
+            :meth:`TabulatedLogSpline.cutoff_radius` needs.
+    """
+    import numpy as np
+
+    alt = np.asarray(alt_km, dtype=np.float64)
+    y = np.asarray(ln_rho, dtype=np.float64)
+    if np.any(np.diff(alt) <= 0.0):
+        raise ValueError("spline table: the altitudes must increase")
+    m = spline_slopes(alt, y)
+    d = np.diff(y) / np.diff(alt)
+    a, b = m[:-1] / d, m[1:] / d
+    if np.any(m >= 0.0) or np.any(d >= 0.0) or np.any(a * a + b * b > 9.0):
+        raise ValueError("spline table: ln rho must decrease strictly with altitude")
+    out = LogDensityTable(alt, y, m)
+    for arr in out:
+        arr.setflags(write=False)
+    return out
+
+
+# --- NRLMSIS 2.1 through pymsis ------------------------------------------------------------
+
+#: Activity used by ``atmosphere.model = "msis"`` when neither the scenario nor a date gives
+#: it: moderate (mid-cycle) activity, F10.7 = F10.7a = 150 sfu and Ap = 15.
+MSIS_DEFAULT_ACTIVITY = {"f107": 150.0, "f107a": 150.0, "ap": 15.0}
+#: Latitudes of the global average: Gauss-Legendre nodes in ``sin(latitude)`` (area weights).
+#: 16 would give the mean to 2e-5 (against 48 x 48 points); 64 average down pymsis's
+#: single-precision noise, which is independent between latitudes (see msis_node_altitudes).
+MSIS_LATITUDES = 64
+#: Longitudes (local times) of the global average at 00 UT: every 3 h of local time (the
+#: diurnal, semidiurnal and terdiurnal tides; measured within 5e-6 of 48 local times).
+MSIS_LONGITUDES = 8
+#: Days of the year averaged when no date is given: a quarter-year apart (1 Jan, 2 Apr,
+#: 2 Jul, 1 Oct), exact for the annual and semiannual terms alone (measured: within 0.6 % of
+#: the mean over all 365 days at 100-1500 km, against +20 % for a single equinox day).
+MSIS_ANNUAL_DAYS = (1, 92, 183, 274)
+
+
+def msis_node_altitudes():
+    """Table nodes, km above ``R_E``: 80-130 by 0.25, -200 by 0.625, -300 by 2.5, -2000 by 10.
+
+    The spacing follows a convergence study: the clamped spline on a uniform spacing ``dz``
+    against :func:`msis_global_mean` itself (the same average, annual mean, moderate activity)
+    at 3000 random altitudes (float32-exact, as pymsis reads them), max relative error of rho
+    by altitude band:
+
+    ========  ========  ========  ========  ========  ========  ========  ========
+    dz (km)   80-100    100-130   130-150   150-200   200-300   300-600   600-2000
+    ========  ========  ========  ========  ========  ========  ========  ========
+    10        5.9e-3    8.4e-3    1.9e-4    2.7e-5    3.0e-6    2.4e-7    2.6e-7
+    5         2.2e-3    5.0e-4    2.4e-5    2.6e-6    2.1e-7    2.4e-7    2.7e-7
+    2.5       7.4e-5    8.9e-5    2.4e-6    2.7e-7    2.1e-7    2.8e-7    2.5e-7
+    1.25      1.8e-5    1.0e-5    6.2e-7    1.7e-7    1.8e-7    2.3e-7    3.0e-7
+    0.625     1.1e-6    9.0e-7    2.1e-7    1.6e-7    1.9e-7    2.3e-7    3.0e-7
+    0.3125    6.2e-7    6.8e-7    1.9e-7    1.7e-7    1.7e-7    1.9e-7    2.8e-7
+    chosen    7.4e-7    5.4e-7    2.2e-7    1.6e-7    2.3e-7    2.9e-7    2.6e-7
+    ========  ========  ========  ========  ========  ========  ========  ========
+
+    Where the profile is smooth the error falls as ``dz^4`` down to a floor of 2e-7 to 7e-7:
+    pymsis computes in single precision, and its output carries white noise in altitude
+    (about 1e-6 rms at one point, correlated across longitude but not across latitude: the
+    64-latitude average brings it to 1e-7 to 3e-7 rms), which no table spacing removes.
+    Below 130 km the short structure of the lower thermosphere (NRLMSIS 2's B-spline
+    temperature profile, smeared over latitude by the geopotential) needs 0.25 km, and the
+    error falls only about as ``dz^3``. The test ``tests/test_msis.py`` checks 1e-6.
+    """
+    import numpy as np
+
+    bands = ((80.0, 130.0, 0.25), (130.0, 200.0, 0.625), (200.0, 300.0, 2.5), (300.0, 2000.0, 10.0))
+    parts = [np.arange(lo, hi, step) for lo, hi, step in bands]
+    # Every node is a multiple of 0.25 km, exact in the float32 that pymsis computes in.
+    return np.concatenate(parts + [np.array([bands[-1][1]])])
+
+
+def msis_global_mean(alt_km, f107, f107a, ap, day_of_year=None):
+    """NRLMSIS 2.1 total mass density averaged over the globe, kg/m^3, at altitudes ``alt_km``.
+
+    Why a global mean: the models see the density as a function of the radius alone (the
+    paper's spherically symmetric atmosphere), so the latitude, local time and season of each
+    perigee pass are averaged out. A mean over the orbit's latitude band would depend on the
+    inclination and on the line of apsides, which drift during a run, and would make the
+    inclination a compile-time constant (one table per value, no gradient in ``orbit.i0_deg``);
+    the diurnal bulge and the seasons move the density by +-20 % to 30 % about this mean, an
+    uncertainty of the same order as NRLMSIS's own.
+
+    The average is over area (:data:`MSIS_LATITUDES` Gauss-Legendre latitudes in ``sin``
+    latitude) and local time (:data:`MSIS_LONGITUDES` longitudes at 00 UT), on one day of the
+    year, or over :data:`MSIS_ANNUAL_DAYS` when ``day_of_year`` is ``None``. Altitudes are
+    geodetic in NRLMSIS; here they are read as heights above a sphere of radius ``R_E``.
+
+    Args:
+        alt_km: altitudes, km (1-D).
+        f107: daily F10.7 of the previous day, sfu.
+        f107a: 81-day mean F10.7 centred on the day, sfu.
+        ap: daily Ap.
+        day_of_year: 1-366, or ``None`` for the annual mean.
+
+    Raises:
+        ImportError: if the optional package ``pymsis`` is not installed.
+    """
+    import numpy as np
+
+    try:
+        import pymsis
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "the msis atmosphere needs the optional package pymsis: pip install 'satdrag_jax[msis]'"
+        ) from exc
+    alt = np.atleast_1d(np.asarray(alt_km, dtype=np.float64))
+    x, w = np.polynomial.legendre.leggauss(MSIS_LATITUDES)
+    lat = np.degrees(np.arcsin(x))
+    lon = np.arange(MSIS_LONGITUDES) * (360.0 / MSIS_LONGITUDES)
+    days = MSIS_ANNUAL_DAYS if day_of_year is None else (int(day_of_year),)
+    total = np.zeros(alt.size)
+    for day in days:
+        date = np.datetime64("2001-01-01T00:00") + np.timedelta64(day - 1, "D")  # not a leap year
+        out = pymsis.calculate(date, lon, lat, alt, f107, f107a, [[ap] * 7], version=2.1)
+        rho = out[0, :, :, :, pymsis.Variable.MASS_DENSITY].astype(np.float64)  # (lon, lat, alt)
+        total += np.einsum("ijk,j->k", rho, 0.5 * w) / lon.size
+    return total / len(days)
+
+
+@functools.lru_cache(maxsize=32)
+def msis_table(f107: float, f107a: float, ap: float, day_of_year: int | None = None) -> LogDensityTable:
+    """The global-mean NRLMSIS 2.1 profile of :func:`msis_global_mean` at :func:`msis_node_altitudes`.
+
+    Computed once per activity (cached): about 0.25 s of pymsis per day averaged.
+    """
+    import numpy as np
+
+    alt = msis_node_altitudes()
+    return log_spline_table(alt, np.log(msis_global_mean(alt, f107, f107a, ap, day_of_year)))
+
+
+@functools.lru_cache(maxsize=1)
+def _space_weather():
+    import csv
+    from importlib import resources
+
+    text = (resources.files("satdrag_jax") / "data" / "space_weather.csv").read_text()
+    rows = sorted(csv.DictReader(text.splitlines()), key=lambda row: row["date"])
+    return [row["date"] for row in rows], rows
+
+
+def space_weather_activity(date: str) -> dict[str, float | None]:
+    """F10.7 (of the day before), its 81-day mean and Ap on ``date`` from the packaged file.
+
+    Reads ``satdrag_jax/data/space_weather.csv`` (CelesTrak SW-All: observed to 2023-05-15,
+    then daily and monthly forecasts). NRLMSIS takes the F10.7 of the previous day and the
+    81-day mean and daily Ap of the day itself; a day without its own row (in the monthly
+    forecast) takes the latest row before it. A missing value (Ap in the monthly forecast) is ``None``.
+
+    Args:
+        date: ISO date ``YYYY-MM-DD``.
+
+    Returns:
+        ``{"f107": ..., "f107a": ..., "ap": ...}``, sfu and Ap.
+
+    Raises:
+        ValueError: for a malformed date or one outside the file.
+    """
+    import bisect
+    import datetime
+
+    day = datetime.date.fromisoformat(date)
+    dates, rows = _space_weather()
+    last = datetime.date.fromisoformat(dates[-1])
+    end = datetime.date(last.year + (last.month == 12), last.month % 12 + 1, 1)  # its month
+
+    def row(d):
+        # The latest row on or before d: a monthly row holds for its whole month.
+        j = bisect.bisect_right(dates, d.isoformat()) - 1
+        if j < 0 or d >= end:
+            raise ValueError(f"no space weather on {d.isoformat()}; the file covers {dates[0]} "
+                             f"to {(end - datetime.timedelta(days=1)).isoformat()}")
+        return rows[j]
+
+    def num(text):
+        return float(text) if text.strip() else None
+
+    today, before = row(day), row(day - datetime.timedelta(days=1))
+    return {"f107": num(before["f107_obs"]), "f107a": num(today["f107_obs_center81"]),
+            "ap": num(today["ap_avg"])}

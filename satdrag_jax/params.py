@@ -5,6 +5,11 @@
 be swept, traced and differentiated). :func:`build` turns those values into a
 :class:`Params` pytree with pure ``jax.numpy`` arithmetic, so a gradient with respect to
 ``atmosphere.H_km`` or ``orbit.e0`` flows through the unit conversions.
+
+The msis atmosphere is the one static table: its activity (F10.7, its 81-day mean, Ap, the
+day of the year) is part of the :class:`Config`, its profile is computed once per activity
+with pymsis (:func:`satdrag_jax.atmosphere.msis_table`, cached) and enters :func:`build` as
+constants, normalised at the traced ``r1``.
 """
 
 from __future__ import annotations
@@ -13,9 +18,9 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .atmosphere import Exponential, PiecewiseExponential
+from .atmosphere import Exponential, PiecewiseExponential, TabulatedLogSpline
 from .constants import HOURS_PER_DAY, R_E_KM, hours_to_tau
-from .scenario import SIZE_KEYS, Scenario
+from .scenario import MSIS_ACTIVITY_KEYS, SIZE_KEYS, Scenario, ScenarioError, msis_activity
 
 DEG = jnp.pi / 180.0
 
@@ -37,6 +42,8 @@ class Config(NamedTuple):
     quadrature_nodes: int = 16  # Gauss-Legendre nodes per half-revolution (averaged model)
     averaged_rtol: float = 1e-7  # tolerance of the averaged models' adaptive solver
     analytic_order: int = 2  # closed forms: 2 = (1.23), (1.26); 1 = El'iasberg's first order
+    # atmosphere "msis": (F10.7 sfu, 81-day mean F10.7 sfu, Ap, day of year or None = annual)
+    msis: tuple | None = None
 
 
 class Params(NamedTuple):
@@ -59,7 +66,7 @@ class Params(NamedTuple):
     theta0: jnp.ndarray
     i0: jnp.ndarray
     node0: jnp.ndarray
-    atmosphere: Exponential | PiecewiseExponential
+    atmosphere: Exponential | PiecewiseExponential | TabulatedLogSpline
     eps: jnp.ndarray
     cx: jnp.ndarray
     cy: jnp.ndarray
@@ -92,9 +99,29 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
         quadrature_nodes=int(v["solver.quadrature_nodes"]),
         averaged_rtol=float(v["solver.averaged_rtol"]),
         analytic_order=int(v["solver.analytic_order"]),
+        msis=msis_activity(v) if v["atmosphere.model"] == "msis" else None,
     )
-    values = {k: float(x) for k, x in v.items() if isinstance(x, float)}
+    # The activity keys are static (in the config): they select a table, they are not traced.
+    values = {k: float(x) for k, x in v.items()
+              if isinstance(x, float) and k not in MSIS_ACTIVITY_KEYS}
     return config, values
+
+
+def msis_atmosphere(config: Config, r1_km):
+    """The msis profile of ``config.msis`` normalised at ``r1_km``, and ``ln rho(r1)`` (kg/m^3).
+
+    Raises:
+        ScenarioError: if the optional package pymsis is not installed.
+    """
+    from .atmosphere import msis_table
+
+    try:
+        table = msis_table(*config.msis)
+    except ImportError as exc:
+        raise ScenarioError(f"atmosphere.model = 'msis': {exc}") from None
+    atm = TabulatedLogSpline.from_km(R_E_KM + table.alt_km, table.ln_rho, table.slope_per_km, r1_km)
+    ln_rho1 = (table.ln_rho[0] - atm.ln_rho_nodes[0])  # the shift that normalised it at r1
+    return atm, ln_rho1
 
 
 def build(values: dict, config: Config) -> Params:
@@ -102,8 +129,20 @@ def build(values: dict, config: Config) -> Params:
 
     Pure ``jax.numpy``: traceable, vmappable and differentiable in every value.
     """
+    for key in MSIS_ACTIVITY_KEYS:
+        if key in values:
+            raise ScenarioError(
+                f"{key}: the msis profile is tabulated for one activity when the scenario is "
+                "split; it cannot be varied or differentiated (run one scenario per value)"
+            )
     f = {k: jnp.asarray(x, dtype=jnp.float64) for k, x in values.items()}
     r1 = f["atmosphere.r1_km"]
+    if config.atmosphere == "msis":
+        atmosphere, ln_rho1 = msis_atmosphere(config, r1)
+    elif config.atmosphere == "exponential":
+        atmosphere = Exponential(h=f["atmosphere.H_km"] / r1)
+    else:
+        atmosphere = PiecewiseExponential.standard(r1, R_E_KM)
     e0 = f["orbit.e0"]
     if config.size_key == "orbit.p0_km":
         p0_km = f["orbit.p0_km"]
@@ -114,7 +153,9 @@ def build(values: dict, config: Config) -> Params:
     if config.eps_given:
         eps = f["vehicle.eps"]
     else:  # eq. (1.4): rho1 [kg/m^3] * r1 [m] * S [m^2] / (2 m [kg])
-        eps = f["vehicle.rho1_kg_m3"] * r1 * 1e3 * f["vehicle.area_m2"] / (2.0 * f["vehicle.mass_kg"])
+        # Without rho1_kg_m3 (msis only: the scenario checks it) NRLMSIS's density at r1.
+        rho1 = f["vehicle.rho1_kg_m3"] if "vehicle.rho1_kg_m3" in f else jnp.exp(ln_rho1)
+        eps = rho1 * r1 * 1e3 * f["vehicle.area_m2"] / (2.0 * f["vehicle.mass_kg"])
     inf = jnp.asarray(jnp.inf, dtype=jnp.float64)
     e_stop = f.get("stop.e", -inf)
     hp_stop = f.get("stop.perigee_altitude_km")
@@ -133,8 +174,7 @@ def build(values: dict, config: Config) -> Params:
     return Params(
         p0=p0, e0=e0, sigma0=f["orbit.sigma0_deg"] * DEG, theta0=f["orbit.theta0_deg"] * DEG,
         i0=f["orbit.i0_deg"] * DEG, node0=f["orbit.node0_deg"] * DEG,
-        atmosphere=(Exponential(h=h) if config.atmosphere == "exponential"
-                    else PiecewiseExponential.standard(r1, R_E_KM)),
+        atmosphere=atmosphere,
         eps=eps, cx=f["vehicle.cx"], cy=f["vehicle.cy"], cn=f["vehicle.cn"], c1=f["vehicle.c1"],
         r1_km=r1, r_earth=r_earth, e_stop=e_stop, rp_stop=rp_stop, tau_stop=tau_stop,
         cutoff=cut, valid=valid & finite,

@@ -30,13 +30,16 @@ class ScenarioError(ValueError):
 
 
 CONTROLS = ("none", "perigee-raise", "perigee-lower")
-ATMOSPHERES = ("exponential", "piecewise-exponential")
+ATMOSPHERES = ("exponential", "piecewise-exponential", "msis")
 METHODS = ("rk4", "adaptive")
 
 # Mutually exclusive groups: exactly one member of the size group; eps or its three factors.
 SIZE_KEYS = ("orbit.p0_km", "orbit.rp0_km", "orbit.hp0_km")
 EPS_FACTORS = ("vehicle.rho1_kg_m3", "vehicle.area_m2", "vehicle.mass_kg")
 STOP_KEYS = ("stop.e", "stop.perigee_altitude_km", "stop.days")
+# The activity that NRLMSIS is tabulated for (atmosphere.model = "msis"): read when the
+# scenario is split, never traced (see satdrag_jax.params.split).
+MSIS_ACTIVITY_KEYS = ("atmosphere.f107", "atmosphere.f107a", "atmosphere.ap")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +76,16 @@ def _choice(options):
     return check
 
 
+def _iso_date(v):
+    import datetime
+
+    try:
+        datetime.date.fromisoformat(v)
+    except ValueError:
+        return "must be an ISO date YYYY-MM-DD"
+    return None
+
+
 def _even_at_least(n):
     def check(v):
         return None if (v >= n and v % 2 == 0) else f"must be an even integer >= {n}"
@@ -100,12 +113,23 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "model": _Field(str, "exponential", check=_choice(ATMOSPHERES), doc="density law"),
         "r1_km": _Field(float, 6520.0, check=_POS, doc="characteristic drag radius (geocentric), km"),
         "H_km": _Field(float, 20.0, check=_POS,
-                       doc="density scale height, km (exponential model; the piecewise model "
-                       "takes its scale heights from its table)"),
+                       doc="density scale height, km (exponential model; the piecewise and "
+                       "msis models take their scale heights from their profiles)"),
+        "f107": _Field(float, check=_range(0.0, 500.0, lo_open=True),
+                       doc="msis: daily F10.7 of the day before, sfu (default 150, or from "
+                       "atmosphere.date)"),
+        "f107a": _Field(float, check=_range(0.0, 500.0, lo_open=True),
+                        doc="msis: 81-day mean F10.7, sfu (default 150, or from atmosphere.date)"),
+        "ap": _Field(float, check=_range(0.0, 400.0),
+                     doc="msis: daily geomagnetic Ap (default 15, or from atmosphere.date)"),
+        "date": _Field(str, check=_iso_date,
+                       doc="msis: YYYY-MM-DD: the activity of that day from the packaged "
+                       "space-weather file (keys given explicitly win), and its season"),
     },
     "vehicle": {
         "eps": _Field(float, check=_NONNEG, doc="small parameter rho1*r1*S/(2m), eq. (1.4)"),
-        "rho1_kg_m3": _Field(float, check=_NONNEG, doc="density at r1, kg/m^3"),
+        "rho1_kg_m3": _Field(float, check=_NONNEG,
+                             doc="density at r1, kg/m^3 (msis: omit it to take NRLMSIS's)"),
         "area_m2": _Field(float, check=_NONNEG, doc="reference area S, m^2"),
         "mass_kg": _Field(float, check=_POS, doc="mass, kg"),
         "cx": _Field(float, 1.0, check=_NONNEG, doc="drag coefficient"),
@@ -311,6 +335,8 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
 
     _check_groups(values)
     _check_attitude(values)
+    if values["atmosphere.model"] == "msis":
+        msis_activity(values)  # the date is in the space-weather file and gives what it must
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string")
     return Scenario(name=name, values=MappingProxyType(values))
@@ -324,17 +350,21 @@ def _check_groups(values: dict[str, Any]) -> None:
             "orbit.p0_km, orbit.rp0_km, orbit.hp0_km is required"
         )
     factors = [k for k in EPS_FACTORS if k in values]
+    # With the msis atmosphere NRLMSIS can give the density at r1.
+    needed = set(EPS_FACTORS) - ({"vehicle.rho1_kg_m3"} if values["atmosphere.model"] == "msis"
+                                 else set())
     if "vehicle.eps" in values and factors:
         raise ScenarioError(
             f"vehicle.eps and {', '.join(factors)}: give either vehicle.eps or all of "
             "vehicle.rho1_kg_m3, vehicle.area_m2, vehicle.mass_kg"
         )
-    if "vehicle.eps" not in values:
-        if len(factors) != 3:
-            raise ScenarioError(
-                "vehicle.eps: missing; give vehicle.eps or all of vehicle.rho1_kg_m3, "
-                "vehicle.area_m2, vehicle.mass_kg"
-            )
+    if "vehicle.eps" not in values and not needed <= set(factors):
+        msis = (" (with atmosphere.model = 'msis' vehicle.rho1_kg_m3 may be left out)"
+                if values["atmosphere.model"] == "msis" else "")
+        raise ScenarioError(
+            "vehicle.eps: missing; give vehicle.eps or all of vehicle.rho1_kg_m3, "
+            "vehicle.area_m2, vehicle.mass_kg" + msis
+        )
     if not any(k in values for k in STOP_KEYS):
         raise ScenarioError(
             "stop: no stop condition; give at least one of stop.e, stop.perigee_altitude_km, "
@@ -395,6 +425,45 @@ def _check_attitude(values: dict[str, Any]) -> None:
             f"attitude.n = {values['attitude.n']!r}, attitude.s = {values['attitude.s']!r}: "
             "must be coprime"
         )
+
+
+def msis_activity(values: Mapping[str, Any]) -> tuple[float, float, float, int | None]:
+    """The activity an msis scenario is tabulated for: ``(f107, f107a, ap, day_of_year)``.
+
+    Each of ``atmosphere.f107``, ``f107a``, ``ap`` is taken, in this order of precedence,
+    from the scenario, from ``atmosphere.date`` (the packaged space-weather file, see
+    :func:`satdrag_jax.atmosphere.space_weather_activity`), or from the moderate default
+    :data:`satdrag_jax.atmosphere.MSIS_DEFAULT_ACTIVITY`. ``day_of_year`` is the date's (its
+    season), or ``None`` without a date: the profile is then the annual mean.
+
+    Raises:
+        ScenarioError: for a date outside the file, or one whose value is missing there (Ap
+            in the monthly forecast) and not given.
+    """
+    import datetime
+
+    from .atmosphere import MSIS_DEFAULT_ACTIVITY, space_weather_activity
+
+    date = values.get("atmosphere.date")
+    if date is None:
+        found, day = MSIS_DEFAULT_ACTIVITY, None
+    else:
+        try:
+            found = space_weather_activity(date)
+        except ValueError as exc:
+            raise ScenarioError(f"atmosphere.date = {date!r}: {exc}") from None
+        day = datetime.date.fromisoformat(date).timetuple().tm_yday
+    out = []
+    for key in MSIS_ACTIVITY_KEYS:
+        name = key.partition(".")[2]
+        v = values.get(key, found[name])
+        if v is None:
+            raise ScenarioError(
+                f"atmosphere.date = {date!r}: the space-weather file has no {name} that day "
+                f"(a monthly forecast); give {key}"
+            )
+        out.append(float(v))
+    return out[0], out[1], out[2], day
 
 
 def perigee_radius_km(values: Mapping[str, Any]) -> float:
