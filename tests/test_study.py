@@ -311,7 +311,10 @@ def test_cli_montecarlo_json_plot_and_file(tmp_path):
            "--dist", "atmosphere.H_km=normal(20,2)", "--dist", "vehicle.cx=uniform(0.9,1.1)",
            "--n", "200", "--seed", "5", "--model", MODEL, "--chunk", "64", "--out", str(out),
            "--plot", str(png), "--json"]
-    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, env=_env(), timeout=300)
+    # One host device, as in this process, so that the file is bit-for-bit the API's (the
+    # command's default, one device per core, splits chunks differently: last-ulp changes).
+    env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     rep = json.loads(proc.stdout.strip().splitlines()[-1])
     assert rep["n"] == 200 and rep["n_ok"] == 200 and rep["wall_s"] > 0
