@@ -1023,10 +1023,7 @@ def plot_fit(result: DecayFit, path: str) -> None:
     points, the fitted trajectory as a line, the prediction from the last observation to
     re-entry dashed.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: leaves the caller's backend alone
 
     obs, c = result.observations, result.curves
     if obs.has_epochs:
@@ -1039,7 +1036,8 @@ def plot_fit(result: DecayFit, path: str) -> None:
         def axis(days):
             return np.asarray(days)
 
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8.0, 6.5))
+    fig = Figure(figsize=(8.0, 6.5))
+    axes = fig.subplots(2, 1, sharex=True)
     for ax, q, label in ((axes[0], "e", "eccentricity"), (axes[1], "hp_km", "perigee height, km")):
         ax.plot(axis(obs.t_days), getattr(obs, q), ".", ms=4, color="k", label="observed")
         ax.plot(axis(c["t_days"]), c[q], "-", color="C0", label=f"fitted ({result.model})")
@@ -1059,4 +1057,3 @@ def plot_fit(result: DecayFit, path: str) -> None:
     axes[1].set_xlabel("UTC" if obs.has_epochs else "days since the first observation")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)

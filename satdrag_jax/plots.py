@@ -43,14 +43,12 @@ def paper_figure(which: str, path: str, histories: dict | None = None) -> dict:
     Returns:
         The end points drawn: ``{case: {model: (e_end, days_end, hp_end_km)}}``.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: leaves the caller's backend alone
 
     if histories is None:
         histories = figure_histories()
-    fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=120)
+    fig = Figure(figsize=(7.0, 4.6), dpi=120)
+    ax = fig.subplots()
     ends: dict = {}
     for name, label, color in FIGURE_CASES:
         for model, style in (("exact", "-"), ("averaged", "--")):
@@ -74,5 +72,4 @@ def paper_figure(which: str, path: str, histories: dict | None = None) -> dict:
     ax.legend(fontsize=7.5)
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return ends

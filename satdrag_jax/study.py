@@ -876,15 +876,13 @@ def summary(df) -> dict:
 
 def plot_lifetimes(df, path, title: str | None = None) -> None:
     """Draw the distribution of ``t_hours`` (days) of the ok members to a PNG (matplotlib)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: leaves the caller's backend alone
 
     ok = df["status"].isin(["stopped", "reentered"]).to_numpy()
     days = df["t_hours"].to_numpy(dtype=np.float64)[ok] / 24.0
     days = days[np.isfinite(days)]
-    fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=120)
+    fig = Figure(figsize=(7.0, 4.2), dpi=120)
+    ax = fig.subplots()
     if days.size:
         ax.hist(days, bins=min(80, max(10, int(np.sqrt(days.size)))), color="#3b6ea8")
         for q, style in zip(np.percentile(days, [5, 50, 95]), (":", "-", ":")):
@@ -894,4 +892,3 @@ def plot_lifetimes(df, path, title: str | None = None) -> None:
     ax.set_title(title or f"{len(days)} of {len(df)} members ok")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
