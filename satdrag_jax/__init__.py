@@ -15,6 +15,13 @@ Public API:
     load_observations, Observations, ObservationError: observed decay (TLE, CSV).
     least_squares: the fitting core (Levenberg-Marquardt, Gauss-Newton uncertainties).
     stationary_regimes, run_attitude, plot_phase_plane: section 4.
+    optimize_control: a smooth lift schedule tuned by gradient, against the control (2.1).
+
+Units: the entry points that take a scenario take and return its units (km, hours or days,
+deg, kg/m^3, as the key and field names say: ``H_km``, ``t_hours``, ``sigma_deg``);
+``stationary_regimes`` takes the nondimensional coefficients of (4.12); the modules below
+them (``analytic``, ``dynamics``, ``kepler``) work in the paper's nondimensional units:
+lengths over ``r1``, time ``tau = t sqrt(mu / r1^3)``, density over ``rho1``, angles in rad.
 """
 
 from .attitude import plot_phase_plane, run_attitude

@@ -6,7 +6,11 @@ Everything is nondimensional as in the paper: lengths in units of the drag radiu
 atmosphere (1.3); it is an input so that the formulas can be scaled to another ``rho1``.
 
 Every function is pure, elementwise in its array arguments (they broadcast), jitted at its
-own boundary and differentiable with ``jax.grad``. The two lifetime formulas that the paper
+own boundary and differentiable with ``jax.grad``. Inputs are not validated (the scenario file
+is, before :func:`satdrag_jax.models.run` calls these): ``e <= 0``, ``e0 >= 1``, ``h <= 0``
+or ``cx = 0`` give meaningless, NaN or infinite values, not an error. Coefficients (``cx``,
+``cy``, ``c1``, ``cn``, ``eps``) are nondimensional, angles in rad. The two lifetime formulas
+that the paper
 leaves as integrals, ``J1`` of (1.26) and the quadrature (2.8), use a fixed Gauss-Legendre
 rule of ``GAUSS_LEGENDRE_NODES`` nodes: it traces to a fixed-size sum, so it jits once and
 differentiates through the end points. The rule converges geometrically because both

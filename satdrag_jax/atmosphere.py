@@ -1,14 +1,18 @@
 """Density laws, in units of the density ``rho1`` at the drag radius ``r1``.
 
-Each law is a pair of pure functions of a nondimensional radius ``r`` (units of ``r1``) and the
-law's parameters:
+Each law is a ``NamedTuple`` of its parameters (a pytree) with three pure methods of a
+nondimensional radius ``r`` (units of ``r1``):
 
-- ``density(r, atm)``: the density over ``rho1``;
-- ``cutoff_radius(rp, x, atm)``: a radius beyond which ``density(r) / density(rp) <
-  exp(-x)``, used to pass the drag-free part of an orbit in closed form. For the default
-  ``x = 40`` the neglected density is below ``4e-18`` of the perigee density, under the
-  float64 round-off of the perigee pulse it would be added to.
-- ``scale_height(r, atm)``: the local scale height ``-1 / (d ln rho / dr)`` over ``r1``.
+- ``atm.density(r)``: the density over ``rho1``;
+- ``atm.cutoff_radius(rp, x)``: a radius (units of ``r1``) beyond which ``density(r) /
+  density(rp) < exp(-x)``, used to pass the drag-free part of an orbit in closed form. For
+  the default ``x = 40`` the neglected density is below ``4e-18`` of the perigee density,
+  under the float64 round-off of the perigee pulse it would be added to.
+- ``atm.scale_height(r)``: the local scale height ``-1 / (d ln rho / dr)`` over ``r1``.
+
+The jittable laws do not validate their parameters (the scenario file and
+:func:`log_spline_table` do): a non-positive ``h`` or a table whose density does not fall
+with height gives meaningless or non-finite values, not an error.
 
 The laws: :class:`Exponential` (isothermal, eq. (1.3)), :class:`PiecewiseExponential` (a
 standard table, ``ln rho`` piecewise linear) and :class:`TabulatedLogSpline` (``ln rho`` a
@@ -38,7 +42,10 @@ class Exponential(NamedTuple):
         return jnp.exp((1.0 - r) / self.h)
 
     def cutoff_radius(self, rp, x):
-        """Radius where the density has fallen by ``exp(-x)`` from its value at ``rp``."""
+        """Radius (units of ``r1``) where the density has fallen by ``exp(-x)`` from ``rp``.
+
+        ``rp + x h``: ``rp`` in units of ``r1``, ``x`` nondimensional.
+        """
         return rp + x * self.h
 
     def scale_height(self, r):
@@ -71,6 +78,14 @@ def standard_log_density_nodes(r_earth_km: float, far_km: float = 2.0e5):
     linearly between them (an exponential law inside each layer whose scale height joins the
     two tabulated densities, so the profile has no jumps); one last node far out continues
     the top layer with its tabulated scale height.
+
+    Args:
+        r_earth_km: radius the table's altitudes are measured from, km.
+        far_km: altitude of the last node, km.
+
+    Returns:
+        ``(r_km, ln_rho)``: geocentric node radii, km, and ``ln`` of the density in kg/m^3
+        (NumPy arrays).
     """
     import numpy as np
 
@@ -97,7 +112,13 @@ class PiecewiseExponential(NamedTuple):
 
     @classmethod
     def standard(cls, r1_km, r_earth_km):
-        """:data:`STANDARD_TABLE` normalised at ``r1`` (traceable in ``r1_km``)."""
+        """:data:`STANDARD_TABLE` normalised at ``r1`` (traceable in ``r1_km``).
+
+        Args:
+            r1_km: the drag radius (geocentric), km: the unit of radius and the point where
+                the density is 1.
+            r_earth_km: radius the table's altitudes are measured from, km.
+        """
         r_km, ln_rho = standard_log_density_nodes(r_earth_km)
         r = jnp.asarray(r_km) / r1_km
         ln_rho = jnp.asarray(ln_rho)
@@ -114,7 +135,7 @@ class PiecewiseExponential(NamedTuple):
         return jnp.exp(self._ln_density(r))
 
     def cutoff_radius(self, rp, x):
-        """Radius where the density has fallen by ``exp(-x)`` from its value at ``rp``."""
+        """Radius (units of ``r1``) where the density has fallen by ``exp(-x)`` from ``rp``."""
         target = self._ln_density(rp) - x
         # ln rho decreases with r: interpolate r against -ln rho (increasing).
         return jnp.interp(-target, -self.ln_rho_nodes, self.r_nodes)
@@ -155,6 +176,10 @@ class TabulatedLogSpline(NamedTuple):
             ln_rho: ``ln`` of the density at the nodes (any unit: it is normalised at ``r1``).
             slope_per_km: ``d ln rho / dr`` at the nodes, per km.
             r1_km: the drag radius, km.
+
+        Returns:
+            The spline with radii over ``r1``, ``ln(rho / rho(r1))`` and slopes per unit of
+            ``r1``.
         """
         unscaled = cls(jnp.asarray(r_km) / r1_km, jnp.asarray(ln_rho),
                        jnp.asarray(slope_per_km) * r1_km)
@@ -198,7 +223,7 @@ class TabulatedLogSpline(NamedTuple):
         return jnp.exp(self.ln_density(r))
 
     def cutoff_radius(self, rp, x):
-        """Radius where the density has fallen by ``exp(-x)`` from its value at ``rp``.
+        """Radius (units of ``r1``) where the density has fallen by ``exp(-x)`` from ``rp``.
 
         The node-wise linear inverse (exact beyond the top node, where ``ln rho`` is linear)
         refined by one Newton step on the spline; ``ln rho`` is strictly decreasing
@@ -240,6 +265,16 @@ def spline_slopes(x, y):
     differentiable (the tridiagonal system of the C2 spline); each end slope is that of the
     cubic through the four end nodes, so the spline keeps its fourth-order accuracy up to the
     ends (the "natural" end condition, zero curvature, would be wrong to second order there).
+
+    Args:
+        x: node abscissae, increasing (altitudes, km, for the density tables).
+        y: node values (``ln rho``).
+
+    Returns:
+        ``dy/dx`` at the nodes, in the units of ``y`` per unit of ``x`` (per km).
+
+    Raises:
+        ValueError: with fewer than 4 nodes.
     """
     import numpy as np
 
@@ -278,11 +313,15 @@ def spline_slopes(x, y):
 def log_spline_table(alt_km, ln_rho) -> LogDensityTable:
     """A :class:`LogDensityTable` from node values, with the clamped spline's slopes.
 
+    Args:
+        alt_km: node altitudes above ``R_E``, km, increasing.
+        ln_rho: ``ln`` of the density at the nodes, ``rho`` in kg/m^3.
+
     Raises:
-        ValueError: if the nodes do not increase, or the spline's ``ln rho`` is not strictly
-            decreasing on every interval (Fritsch-Carlson: its node slopes ``m`` and secant
-            ``d`` satisfy ``m < 0`` and ``(m_j / d)^2 + (m_{j+1} / d)^2 <= 9``), which
-            :meth:`TabulatedLogSpline.cutoff_radius` needs.
+        ValueError: with fewer than 4 nodes, if the nodes do not increase, or the spline's
+            ``ln rho`` is not strictly decreasing on every interval (Fritsch-Carlson: its node
+            slopes ``m`` and secant ``d`` satisfy ``m < 0`` and ``(m_j / d)^2 + (m_{j+1} /
+            d)^2 <= 9``), which :meth:`TabulatedLogSpline.cutoff_radius` needs.
     """
     import numpy as np
 
@@ -373,10 +412,13 @@ def msis_global_mean(alt_km, f107, f107a, ap, day_of_year=None):
 
     Args:
         alt_km: altitudes, km (1-D).
-        f107: daily F10.7 of the previous day, sfu.
+        f107: daily F10.7 of the previous day, sfu (1e-22 W m^-2 Hz^-1).
         f107a: 81-day mean F10.7 centred on the day, sfu.
-        ap: daily Ap.
+        ap: daily geomagnetic Ap index (units of 2 nT).
         day_of_year: 1-366, or ``None`` for the annual mean.
+
+    Returns:
+        The mean density at each altitude, kg/m^3, shape ``(len(alt_km),)`` (NumPy float64).
 
     Raises:
         ImportError: if the optional package ``pymsis`` is not installed.
@@ -408,6 +450,18 @@ def msis_table(f107: float, f107a: float, ap: float, day_of_year: int | None = N
     """The global-mean NRLMSIS 2.1 profile of :func:`msis_global_mean` at :func:`msis_node_altitudes`.
 
     Computed once per activity (cached): about 0.25 s of pymsis per day averaged.
+
+    Args:
+        f107, f107a, ap, day_of_year: as for :func:`msis_global_mean` (sfu, sfu, Ap, 1-366 or
+            ``None``).
+
+    Returns:
+        A :class:`LogDensityTable`: altitudes in km, ``ln rho`` with ``rho`` in kg/m^3.
+
+    Raises:
+        ImportError: if the optional package ``pymsis`` is not installed.
+        ValueError: if the tabulated profile is not strictly decreasing
+            (:func:`log_spline_table`).
     """
     import numpy as np
 

@@ -57,7 +57,24 @@ _mean_anomaly = jax.jit(kepler.mean_anomaly)
 
 @dataclasses.dataclass(frozen=True)
 class Setup:
-    """Nondimensional set-up of one attitude run (angles in rad, time in ``tau``)."""
+    """Nondimensional set-up of one attitude run (angles in rad, time in ``tau``).
+
+    Attributes:
+        name: the scenario's name.
+        resonant: whether ``attitude.n``, ``attitude.s`` set a resonance ``Omega = n omega /
+            s``; ``n``, ``s`` (1, 1 without one).
+        kappa: ``sqrt(eps b)``, eq. (4.1); ``eps``: eq. (1.4); ``inv_b``: ``1 / b = eps /
+            kappa^2``; ``f``: ``sign F`` (+1 or -1); ``cx0``, ``c1``: the drag law ``Cx = Cx0 -
+            C1 cos 2 alpha``. All nondimensional.
+        p0, e0, sigma0, theta0: initial orbit (``p0`` in units of ``r1``, angles in rad).
+        h: scale height ``H / r1``; ``r1_km``: the drag radius, km.
+        omega0: initial mean motion, rad per unit ``tau`` (1.11); ``omega_ref``: the constant
+            ``Omega`` of (4.3), rad per unit ``tau``.
+        m0, phi0, gamma0: initial mean anomaly, axis angle and phase ``gamma = phi - n M / s``,
+            rad; ``z0``: initial ``z`` of (4.3), ``(dphi/dtau - Omega) / kappa``.
+        tau_end: end of the run, ``tau``; ``n_rev``: revolutions covering it;
+            ``steps_per_rev``: RK4 steps per revolution of the exact run.
+    """
 
     name: str
     resonant: bool
@@ -87,6 +104,7 @@ class Setup:
 
     @property
     def atmosphere(self):
+        """The isothermal density law (1.3) with ``h = H / r1`` (the only one section 4 uses)."""
         from .atmosphere import Exponential
 
         return Exponential(h=jnp.asarray(self.h))
@@ -112,8 +130,15 @@ def setup(scenario: Scenario | str, **overrides) -> Setup:
         scenario: a :class:`~satdrag_jax.scenario.Scenario`, a built-in name or a path.
         **overrides: dotted keys, as for :func:`~satdrag_jax.scenario.load_scenario`.
 
+    Returns:
+        The :class:`Setup`: ``Omega = n omega0 / s`` for a resonance, else the initial rate
+        ``attitude.rate0_rot_per_rev * omega0`` (rad per unit ``tau``); ``tau_end =
+        attitude.span_kappa_tau / kappa``.
+
     Raises:
-        ScenarioError: when the section is missing or the scenario cannot be used here.
+        ScenarioError: when the section is missing, ``vehicle.cy``, ``vehicle.cn`` or
+            ``vehicle.control`` is set (section 4 has drag ``Cx(alpha)`` only), or
+            ``kappa = sqrt(eps b)`` is not in ``(0, 1)``.
     """
     sc = load_scenario(scenario, **overrides)
     v = sc.values
@@ -228,11 +253,13 @@ def integrate_exact(st: Setup, n_rev: int | None = None, buffer: int | None = No
         buffer: history length (static; default the power of two above ``n_rev``).
 
     Returns:
-        A dict of NumPy arrays over the samples: ``tau``, ``p``, ``e``, ``sigma`` (continuous,
-        rad), ``M`` (continuous mean anomaly, rad), ``omega`` (mean motion), ``z``, ``phi``
-        (rad), ``rp_km``; for a resonance also ``q``, ``gamma`` (rad), ``dgamma`` (``d gamma /
-        d tau = kappa (z - q)``, exact at these samples where the density is negligible) and
-        ``dM`` (``M - M0 - s Omega tau / n``, rad).
+        A dict of NumPy arrays over the samples: ``tau`` (nondimensional time), ``p`` (units
+        of ``r1``), ``e``, ``sigma`` (continuous, rad), ``M`` (continuous mean anomaly, rad),
+        ``omega`` (mean motion, rad per unit ``tau``), ``z`` (of (4.3), nondimensional),
+        ``phi`` (rad), ``rp_km`` (perigee radius, km); for a resonance also ``q``, ``gamma``
+        (rad), ``dgamma`` (``d gamma / d tau = kappa (z - q)``, rad per unit ``tau``, exact at
+        these samples where the density is negligible) and ``dM`` (``M - M0 - s Omega tau /
+        n``, rad, the perturbation of (4.11)).
     """
     n_rev = st.n_rev if n_rev is None else n_rev
     buffer = _buffer(n_rev) if buffer is None else buffer
@@ -261,14 +288,18 @@ def integrate_averaged(st: Setup, tau_end: float | None = None, method: str = "q
 
     Args:
         st: the set-up (must be resonant).
-        tau_end: end time (default ``st.tau_end``).
+        tau_end: end time, nondimensional ``tau`` (default ``st.tau_end``).
         method: coefficients, ``"quadrature"`` (exact averages) or ``"laplace"`` ((4.8) as
             printed); see :func:`~satdrag_jax.dynamics.attitude.resonance_coefficients`.
         steps: RK4 steps (static); the averaged motion is slow, so the default is ample.
 
     Returns:
-        A dict of NumPy arrays: ``tau``, ``z``, ``q``, ``gamma`` (rad), ``dgamma`` and ``dM``
-        (rad), and ``args``, the :class:`~satdrag_jax.dynamics.attitude.AveragedArgs` used.
+        A dict of NumPy arrays: ``tau``, ``z``, ``q``, ``gamma`` (rad), ``dgamma`` (rad per
+        unit ``tau``) and ``dM`` (rad), and ``args``, the
+        :class:`~satdrag_jax.dynamics.attitude.AveragedArgs` used.
+
+    Raises:
+        ValueError: for an unknown ``method``.
     """
     tau_end = st.tau_end if tau_end is None else tau_end
     args = st.averaged_args(method)
@@ -287,6 +318,11 @@ def classify(x0: float, v0: float, args: dyn.AveragedArgs) -> tuple[str, float |
     bounded on the right if ``U > E`` somewhere in one period to the right (the tilt of ``U``
     from ``Cx0`` lowers the barriers further right), on the left if ``U > E`` within one
     period to the left or the tilt is positive (``U -> +inf`` there).
+
+    Args:
+        x0: start ``x = sigma - gamma``, rad.
+        v0: start ``x' = -d gamma / d tau``, rad per unit ``tau``.
+        args: the :class:`~satdrag_jax.dynamics.attitude.AveragedArgs` of (4.8).
 
     Returns:
         ``(regime, centre)``: ``"oscillation"`` with the centre ``x`` (rad, the minimum of
@@ -321,6 +357,10 @@ def observed_regime(gamma: np.ndarray, dgamma: np.ndarray) -> tuple[str, int]:
     as one). Two or more mean an oscillation; one followed by a run of more than ``2 pi`` in
     ``gamma`` (wider than any well) a passage through resonance; none with such a run a
     rotation. Anything else is ``"undetermined"``: the span is too short to tell.
+
+    Args:
+        gamma: samples of ``gamma``, rad.
+        dgamma: samples of ``d gamma / d tau`` at the same times, rad per unit ``tau``.
 
     Returns:
         ``(regime, turning_points)``.
@@ -366,19 +406,24 @@ def run_attitude(scenario: Scenario | str, **overrides) -> AttitudeRun:
         **overrides: dotted keys, as for :func:`~satdrag_jax.scenario.load_scenario`.
 
     Returns:
-        An :class:`AttitudeRun`. Its ``report`` holds the set-up (``kappa``, ``eps``, ``b``,
-        ``f``, ``cx0``, ``c1``, mean motion ``omega0`` and ``Omega`` per unit ``tau``), the start
-        (``gamma0_deg``, ``dgamma0``), the span (``revolutions``, ``kappa_tau_end``,
-        ``t_hours``); for a resonance the coefficients of (4.9) (``A`` per ``tau^2``, ``C1p``,
-        ``C2``), the ``stationary_regimes`` of (4.12)-(4.13) (``s = 1``, with ``gamma_deg``),
-        the ``regime`` from the averaged phase plane and ``regime_exact`` from the turning
-        points of the exact ``d gamma / d tau``, ``max_error`` (exact minus averaged over the
-        samples: ``gamma_rad``, ``z``, ``q``, ``dM_rad``) and the mean-anomaly perturbation at
-        the end (``dM_end_rad``: exact, averaged, and (4.11) by quadrature); without one
-        ``max_dz`` (exact ``max |z - z0|``, which theory puts at ``O(kappa)``).
+        An :class:`AttitudeRun`. Its ``report`` holds ``status`` (``"ok"``, ``"reentered"``:
+        the perigee radius fell to ``R_E``, or ``"invalid"``: a non-finite ``z`` or ``e >=
+        1``), the set-up (``kappa``, ``eps``, ``b``, ``f``, ``cx0``, ``c1``, mean motion
+        ``omega0`` and ``Omega`` in rad per unit ``tau``), the start (``gamma0_deg``,
+        ``dgamma0`` in rad per unit ``tau``), the span (``revolutions``, ``kappa_tau_end``,
+        ``t_hours`` in hours), the orbit at the end (``e_end``, ``drp_km``: perigee radius
+        change, km), ``wall_s`` (s); for a resonance the coefficients of (4.9) (``A`` per
+        ``tau^2``, ``C1p``, ``C2``), the ``stationary_regimes`` of (4.12)-(4.13) (``s = 1``,
+        with ``gamma_deg``), the ``regime`` from the averaged phase plane and
+        ``regime_exact`` from the turning points of the exact ``d gamma / d tau``,
+        ``max_error`` (exact minus averaged over the samples: ``gamma_rad``, ``z``, ``q``,
+        ``dM_rad``) and the mean-anomaly perturbation at the end (``dM_end_rad``: exact,
+        averaged, and (4.11) by quadrature); without one ``max_dz`` (exact ``max |z - z0|``,
+        which theory puts at ``O(kappa)``).
 
     Raises:
-        ScenarioError: for a scenario without ``[attitude]`` or with inconsistent values.
+        ScenarioError: for a scenario without ``[attitude]`` or with inconsistent values
+            (see :func:`setup`).
     """
     t0 = time.perf_counter()
     st = setup(scenario, **overrides)
@@ -465,6 +510,9 @@ def plot_phase_plane(run: AttitudeRun, path) -> None:
     Args:
         run: an :class:`AttitudeRun`.
         path: output file (PNG).
+
+    Raises:
+        ImportError: if matplotlib is not installed (the ``plot`` extra).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

@@ -20,7 +20,10 @@ HOURS_PER_DAY = 24.0
 
 
 def time_unit_s(r1_km):
-    """Seconds per unit of the nondimensional time ``tau``: ``sqrt(r1**3 / mu)``."""
+    """Seconds per unit of the nondimensional time ``tau``: ``sqrt(r1**3 / mu)``, ``r1`` in km.
+
+    From ``tau = t sqrt(mu / r1^3)`` (section 1, before eq. (1.5)), ``mu`` = :data:`MU_KM3_S2`.
+    """
     return jnp.sqrt(r1_km**3 / MU_KM3_S2)
 
 

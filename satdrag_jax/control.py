@@ -82,7 +82,7 @@ class ControlResult(NamedTuple):
     Attributes:
         coefficients: ``(a0, a1, b1, ..., aK, bK)`` of the optimised schedule (see
             :func:`fourier_lift`), shape ``(2K + 1,)``.
-        c1: the lift bound ``C1`` (``vehicle.c1``).
+        c1: the lift bound ``C1`` (``vehicle.c1``), nondimensional.
         horizon_days: the horizon, days.
         gain_km: perigee radius gain ``r_pi(horizon) - r_pi(0)`` of the optimised schedule, km.
         gain_bang_bang_km: the same for the control (2.1), same model and horizon, km.
@@ -93,7 +93,7 @@ class ControlResult(NamedTuple):
         history: the gain at each iteration, km, shape ``(iterations,)``.
         wall_s: wall time of the whole optimisation (compilation included), s.
         theta: grid of true anomalies over ``[-pi, pi]``, rad, for plotting.
-        cy: the optimised schedule on ``theta``.
+        cy: the optimised schedule (lift coefficient, nondimensional) on ``theta``.
     """
 
     coefficients: np.ndarray
@@ -122,6 +122,9 @@ def fourier_lift(coeffs, c1) -> Callable:
         ``cy(theta)`` for ``theta`` in rad (true anomaly, 0 at perigee; any shape),
         traceable and differentiable in ``coeffs``. ``coeffs = (0, 0, -A)`` with ``A`` large
         approaches the control (2.1).
+
+    Raises:
+        ScenarioError: if ``coeffs`` is not a vector of odd length ``2K + 1``.
     """
     coeffs = jnp.asarray(coeffs)
     if coeffs.ndim != 1 or coeffs.shape[0] % 2 != 1:
@@ -225,7 +228,10 @@ def _is_int(x) -> bool:
 
 
 def initial_coefficients(harmonics: int, amplitude: float) -> np.ndarray:
-    """The start ``s(theta) = -amplitude sin(theta)``: a smoothed (2.1), shape ``(2K + 1,)``."""
+    """The start ``s(theta) = -amplitude sin(theta)``: a smoothed (2.1), shape ``(2K + 1,)``.
+
+    ``harmonics`` is ``K``; ``amplitude`` is nondimensional (the argument of ``tanh``).
+    """
     x = np.zeros(2 * harmonics + 1)
     x[2] = -amplitude
     return x
@@ -263,7 +269,10 @@ def optimize_control(scenario: Scenario | str, horizon_days: float, harmonics: i
         :class:`ControlResult`.
 
     Raises:
-        ScenarioError: an argument out of range (the message names it and the allowed range).
+        ScenarioError: an argument out of range (the message names it and the allowed range),
+            ``vehicle.c1 <= 0``, a scenario that does not load, or a starting schedule that
+            does not reach the horizon (re-entry or an inadmissible orbit).
+        RuntimeError: if float64 is not enabled (``jax_enable_x64``).
     """
     import optax
 

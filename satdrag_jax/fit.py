@@ -429,8 +429,13 @@ def propagate_covariance(fn: Callable[[jax.Array], jax.Array], x, cov):
     while ``fn`` is close to linear over the uncertainty of ``x``. ``fn`` may return a scalar
     (then ``cov_y`` is its variance) or a vector.
 
+    Args:
+        fn: a forward-differentiable function of ``x``.
+        x: the point, shape ``(n,)``.
+        cov: covariance of ``x``, shape ``(n, n)``, in the units of ``x`` squared.
+
     Returns:
-        ``(y, cov_y)``.
+        ``(y, cov_y)``, ``cov_y`` in the units of ``y`` squared.
     """
     x = jnp.asarray(x, dtype=jnp.float64)
     y, g = _value_and_jacfwd(fn, x)
@@ -481,7 +486,8 @@ class DecayFit(NamedTuple):
             ``params``.
         rms: root-mean-square misfit (model minus observed) of each observed quantity,
             ``{"e": ..., "hp_km": ...}`` (``hp_km`` in km), with the epoch weights of the fit.
-        sigma: the per-quantity scales that divided the misfits.
+        sigma: the per-quantity scales that divided the misfits, ``{"e": ..., "hp_km": ...}``
+            (``e`` nondimensional, ``hp_km`` in km).
         iterations: Levenberg-Marquardt iterations, all passes together.
         converged: whether the last pass met its convergence test.
         message: the solver's last message, with any warning about the fit or the prediction.
@@ -499,7 +505,7 @@ class DecayFit(NamedTuple):
             from the first to the last observation; ``pred_t_days``, ``pred_e``,
             ``pred_hp_km`` of the prediction from the last observation to re-entry
             (``t_days`` from the first observation); ``fit_e``, ``fit_hp_km``: the model at
-            the observation times.
+            the observation times. ``t_days`` in days, ``hp_km`` in km, ``e`` nondimensional.
     """
 
     params: dict
@@ -620,8 +626,8 @@ def fit(
         params: scenario keys to fit (numeric keys of the schema).
         model: ``"averaged"``, ``"laplace"`` or ``"exact"`` (``"analytic"`` has no history).
         start: start values by key, overriding the scenario's.
-        sigma: fixed per-quantity scales ``{"e": ..., "hp_km": ...}``; ``None`` estimates
-            them (above).
+        sigma: fixed per-quantity scales ``{"e": ..., "hp_km": ...}`` (``e`` nondimensional,
+            ``hp_km`` in km); ``None`` estimates them (above).
         epoch_weights: ``"span"`` or ``"equal"`` (above).
         reentry_altitude_km: perigee altitude of re-entry, km (:data:`REENTRY_ALTITUDE_KM`).
         max_iter, tol: of each :func:`least_squares` pass.
@@ -631,7 +637,10 @@ def fit(
 
     Raises:
         ScenarioError: bad keys, model, weights, start values or scales; too few
-            observations (``ObservationError``, a ``ValueError``, for unreadable files).
+            observations (``2 n_obs <= len(params)``); a ``reentry_altitude_km`` not below
+            the lowest observed perigee; a scenario that does not load.
+        ObservationError: (a ``ValueError``) for an unreadable observation file.
+        RuntimeError: if float64 is not enabled (``jax_enable_x64``).
     """
     from . import models
     from .observations import Observations, load_observations
@@ -802,6 +811,18 @@ def fit_scenario(obs: Any, scenario: Any = None,
     ``orbit.e0`` and ``orbit.hp0_km`` come from the first observation; every stop is replaced
     by ``stop.perigee_altitude_km = reentry_altitude_km``. With ``scenario=None``: ``r1`` at
     the initial perigee radius, ``Cx = 1`` and the start values of :func:`start_estimate`.
+
+    Args:
+        obs: the :class:`~satdrag_jax.observations.Observations`.
+        scenario: a :class:`~satdrag_jax.scenario.Scenario`, a built-in name, a TOML path or
+            ``None``.
+        reentry_altitude_km: the stop, perigee altitude above ``R_E``, km.
+
+    Returns:
+        A :class:`~satdrag_jax.scenario.Scenario`.
+
+    Raises:
+        ScenarioError: if the scenario does not load or the observed start is inadmissible.
     """
     from .constants import R_E_KM
     from .scenario import _build, _nested, load_scenario
@@ -830,7 +851,16 @@ def start_estimate(obs: Any, r1_km: float, cx: float = 1.0) -> dict:
     order (``rp - rp0 = (h/2) ln[e (1 + e0) / (e0 (1 + e))]``); ``eps`` from the time between
     them, El'iasberg's lifetime formula ((1.26) to first order), with ``r1 = r1_km``. Where
     the observations do not show a falling perigee and eccentricity (a short arc), ``H = 40``
-    km, typical near 200 km, and ``eps = 1e-6``.
+    km, typical near 200 km, and ``eps = 1e-6``. ``H`` is clipped to 5-200 km.
+
+    Args:
+        obs: the :class:`~satdrag_jax.observations.Observations`.
+        r1_km: the drag radius (geocentric), km.
+        cx: drag coefficient (only ``eps Cx`` is determined by a decay).
+
+    Returns:
+        ``{"atmosphere.H_km": H in km, "vehicle.eps": eps}`` (``eps`` nondimensional, eq. (1.4),
+        at that ``r1``).
     """
     from . import analytic
     from .constants import R_E_KM, hours_to_tau
@@ -1021,7 +1051,15 @@ def plot_fit(result: DecayFit, path: str) -> None:
 
     Needs matplotlib (imported here, with the non-interactive Agg backend). Observations as
     points, the fitted trajectory as a line, the prediction from the last observation to
-    re-entry dashed.
+    re-entry dashed. Time axis in UTC (or days from the first observation), perigee height in
+    km.
+
+    Args:
+        result: a :class:`DecayFit`.
+        path: output PNG file.
+
+    Raises:
+        ImportError: if matplotlib is not installed (the ``plot`` extra).
     """
     from matplotlib.figure import Figure  # not pyplot: leaves the caller's backend alone
 

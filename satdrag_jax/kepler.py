@@ -13,12 +13,17 @@ TWO_PI = 2.0 * jnp.pi
 
 
 def period(p, e):
-    """Period ``T = 2 pi p^(3/2) (1 - e^2)^(-3/2)`` in ``tau``, eq. (1.11)."""
+    """Period ``T = 2 pi p^(3/2) (1 - e^2)^(-3/2)`` in ``tau``, eq. (1.11); ``p`` in ``r1``."""
     return TWO_PI * (p / (1.0 - e * e)) ** 1.5
 
 
 def mean_anomaly(theta, e):
-    """Mean anomaly (rad) of a continuous true anomaly ``theta`` (rad), continuous in theta."""
+    """Mean anomaly (rad) of a continuous true anomaly ``theta`` (rad), continuous in theta.
+
+    Kepler's equation through the eccentric anomaly; ``M (p / (1 - e^2))^{3/2}`` is the time
+    (1.10) from perigee, whose bracket is ``M``. Needs ``0 <= e < 1`` (meaningless or NaN
+    otherwise; nothing is raised).
+    """
     turns = jnp.round(theta / TWO_PI)
     t = theta - TWO_PI * turns  # in [-pi, pi]
     big_e = 2.0 * jnp.arctan2(jnp.sqrt(1.0 - e) * jnp.sin(0.5 * t), jnp.sqrt(1.0 + e) * jnp.cos(0.5 * t))
@@ -26,13 +31,20 @@ def mean_anomaly(theta, e):
 
 
 def time_between(theta1, theta2, p, e):
-    """Unperturbed time in ``tau`` from true anomaly ``theta1`` to ``theta2`` (eq. 1.10)."""
+    """Unperturbed time in ``tau`` from true anomaly ``theta1`` to ``theta2`` (rad), eq. (1.10).
+
+    ``p`` in units of ``r1``; continuous true anomalies, so a whole turn adds a period (1.11).
+    """
     n = ((1.0 - e * e) / p) ** 1.5  # mean motion in tau
     return (mean_anomaly(theta2, e) - mean_anomaly(theta1, e)) / n
 
 
 def true_anomaly_at(theta1, dtau, p, e):
-    """True anomaly (continuous, rad) reached ``dtau`` after ``theta1`` in unperturbed motion."""
+    """True anomaly (continuous, rad) reached ``dtau`` after ``theta1`` in unperturbed motion.
+
+    The inverse of :func:`time_between` (eq. (1.10)): ``theta1`` in rad, ``dtau`` in ``tau``,
+    ``p`` in units of ``r1``. Kepler's equation by 30 Newton steps.
+    """
     n = ((1.0 - e * e) / p) ** 1.5
     m = mean_anomaly(theta1, e) + n * dtau
     turns = jnp.round(m / TWO_PI)

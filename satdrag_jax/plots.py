@@ -22,7 +22,11 @@ def _finite(history: dict) -> dict:
 
 
 def figure_histories(models_to_run=("exact", "averaged")) -> dict:
-    """Histories of the three section 2 cases for each model: ``{(case, model): history}``."""
+    """Histories of the three section 2 cases for each model: ``{(case, model): history}``.
+
+    Each history is :attr:`satdrag_jax.models.Result.history` (``t_hours`` in hours,
+    ``hp_km`` in km, ``e``, ...) with the unused (NaN) rows dropped.
+    """
     from .models import run
 
     out = {}
@@ -36,12 +40,16 @@ def paper_figure(which: str, path: str, histories: dict | None = None) -> dict:
     """Draw the paper's Figure 1 (duration against e) or Figure 2 (perigee height against e).
 
     Args:
-        which: ``"paper-fig1"`` or ``"paper-fig2"``.
+        which: ``"paper-fig1"`` (time in days against e) or ``"paper-fig2"`` (perigee
+            altitude in km against e). Not checked: any other value draws Figure 2.
         path: output PNG.
         histories: from :func:`figure_histories` (computed when not given).
 
     Returns:
         The end points drawn: ``{case: {model: (e_end, days_end, hp_end_km)}}``.
+
+    Raises:
+        ImportError: if matplotlib is not installed (the ``plot`` extra).
     """
     from matplotlib.figure import Figure  # not pyplot: leaves the caller's backend alone
 

@@ -45,7 +45,10 @@ class SlowFinal(NamedTuple):
 
 
 def lift_pair(config: Config, prm: Params):
-    """``(Cy before perigee, Cy after perigee)``: constant, or the switched laws (2.1), (2.9)."""
+    """``(Cy before perigee, Cy after perigee)``: constant, or the switched laws (2.1), (2.9).
+
+    Nondimensional lift coefficients: for (2.1) ``(+C1, -C1)``, for (2.9) ``(-C1, +C1)``.
+    """
     from .propagate import _lift
 
     return _lift(config, prm, after_perigee=False), _lift(config, prm, after_perigee=True)
@@ -84,7 +87,11 @@ def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
             steps is reported.
 
     Returns:
-        :class:`SlowFinal`.
+        :class:`SlowFinal`, nondimensional (lengths in ``r1``, time ``tau``, angles in rad),
+        with status 0 stopped (``stop.e``, ``stop.perigee_altitude_km`` or ``stop.days``),
+        1 reentered (perigee radius at ``R_E``), 2 step_limit (``solver.max_revolutions`` mean
+        revolutions, or the solver's step budget) or 3 invalid (``prm.valid`` false, or the
+        state left ``0 <= e < 1``, ``p > 0`` or became non-finite). Nothing is raised.
     """
     from .integrate import solve_adaptive
     from .propagate import initial_state

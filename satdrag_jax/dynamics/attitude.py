@@ -114,7 +114,10 @@ class AttitudeParams(NamedTuple):
 
 
 def mean_motion(p, e):
-    """Mean motion ``omega = ((1 - e^2) / p)^(3/2)`` per unit ``tau``, eq. (1.11)."""
+    """Mean motion ``omega = 2 pi / T = ((1 - e^2) / p)^(3/2)``, rad per unit ``tau``, eq. (1.11).
+
+    ``p`` in units of ``r1``, ``e`` the eccentricity.
+    """
     return ((1.0 - e * e) / p) ** 1.5
 
 
@@ -200,7 +203,11 @@ def resonance_coefficients(p, e, atmosphere, n: int, s: int, method: str = "quad
         nodes: quadrature nodes over one revolution (static).
 
     Returns:
-        A :class:`Resonance`.
+        A :class:`Resonance`: ``omega`` in rad per unit ``tau``; ``a0``, ``a1``, ``a2`` per
+        unit ``tau`` (densities over ``rho1``, lengths over ``r1``).
+
+    Raises:
+        ValueError: for a ``method`` other than ``"quadrature"`` or ``"laplace"``.
     """
     if method == "quadrature":
         theta = jnp.linspace(-jnp.pi, jnp.pi, nodes, endpoint=False)
@@ -308,7 +315,10 @@ def simplified_rates(tau, w, args: AveragedArgs):
 def phase_coefficients(args: AveragedArgs):
     """``(A, C1', C2)`` of (4.9) written as ``gamma'' = -A [Cx0 + C1' cos 2x + C2 cos x]``.
 
-    Requires ``1/b > 0`` (``A = kappa^2 a0 / b``); see the module docstring.
+    ``A = kappa^2 a0 / b`` is in rad per ``tau^2``; ``C1' = C1 a2 / a0`` and ``C2 = f b a1 /
+    a0`` are nondimensional (with the Laplace coefficients ``C1' = C1`` and ``C2`` is that of
+    (4.12)). Requires ``1/b > 0``: with ``inv_b = 0`` (the case (4.14)) ``A`` is 0 and ``C2``
+    divides by zero (no error is raised). See the module docstring.
     """
     r = args.res
     a = args.kappa**2 * r.a0 * args.inv_b
@@ -376,9 +386,11 @@ def stationary_regimes(cx0: float, c1: float, c2: float) -> list[dict]:
     unstable.
 
     Args:
-        cx0: ``Cx0`` (any sign is accepted; the paper has ``Cx0 > C1 > 0``).
-        c1: ``C1``, or ``C1'`` of :func:`phase_coefficients` for the refined coefficients.
-        c2: ``C2 = b f (1 - e) / (3 Omega sqrt(p))`` of (4.12).
+        cx0: ``Cx0``, nondimensional (any sign is accepted; the paper has ``Cx0 > C1 > 0``).
+        c1: ``C1``, or ``C1'`` of :func:`phase_coefficients` for the refined coefficients
+            (nondimensional).
+        c2: ``C2 = b f (1 - e) / (3 Omega sqrt(p))`` of (4.12), nondimensional (``Omega`` per
+            unit ``tau``, ``p`` in units of ``r1``).
 
     Returns:
         A list, sorted by ``x``, of ``{"x_rad": x in (-pi, pi], "stable": bool}``.

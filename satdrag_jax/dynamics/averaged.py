@@ -15,7 +15,8 @@ half-width the exact model uses: beyond it the density is below ``exp(-cutoff)``
 perigee value (under float64 round-off of the pulse), and ``theta_c = pi`` wherever the drag
 acts all round the orbit (small ``e``), so the rule serves every eccentricity and any density
 law whose density falls with height. The rule converges geometrically (the integrand is
-analytic on each half); ``tests/test_averaged.py`` measures it against adaptive quadrature.
+analytic on each half); ``tests/test_models.py::test_averaged_rates_are_the_numerical_average``
+measures it against adaptive quadrature.
 
 The state is the exact model's non-singular vector ``(p, e cos sigma, e sin sigma, tau, i,
 node, omega - sigma)``; the averaged system is smooth through ``e = 0``.
@@ -48,7 +49,14 @@ def sigma_of(y):
 
 
 def arc_half_width(y, atmosphere, cutoff):
-    """Half-width ``theta_c`` of the drag arc about perigee, rad (``pi``: drag all round)."""
+    """Half-width ``theta_c`` of the drag arc about perigee, rad (``pi``: drag all round).
+
+    Args:
+        y: state vector (lengths in units of ``r1``).
+        atmosphere: the density law (:mod:`satdrag_jax.atmosphere`).
+        cutoff: the arc ends where density < ``exp(-cutoff)`` x the perigee density
+            (nondimensional, ``solver.cutoff``).
+    """
     e = exact.eccentricity(y)
     p = y[P]
     rc = atmosphere.cutoff_radius(p / (1.0 + e), cutoff)
@@ -59,14 +67,19 @@ def arc_half_width(y, atmosphere, cutoff):
 
 def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, lateral: bool,
           nodes: int = DEFAULT_NODES, lift: Callable | None = None):
-    """Averaged right-hand sides ``<dy/dtau>`` over one unperturbed revolution.
+    """Averaged right-hand sides ``<dy/dtau>`` of (1.5)-(1.7), (3.1) over one revolution.
+
+    The mean in ``tau`` over the unperturbed period (1.11), taken in ``theta`` with the weight
+    from (1.9) (module docstring); nondimensional throughout.
 
     Args:
-        y: slow state (the exact model's state vector; its ``tau`` entry is not used).
+        y: slow state ``(p, k, q, tau, i, node, delta)``, the exact model's state vector
+            (``p`` in units of ``r1``, angles in rad; its ``tau`` entry is not used).
         forces_before: coefficients on the half-revolution before perigee (``pi < theta <
             2 pi``); for the control (2.1) ``Cy = +C1`` there.
-        forces_after: coefficients after perigee (``0 < theta < pi``).
-        atmosphere: the density law.
+        forces_after: coefficients after perigee (``0 < theta < pi``). Both are
+            :class:`~satdrag_jax.dynamics.exact.Forces` ``(eps, cx, cy, cn)``, nondimensional.
+        atmosphere: the density law (density over ``rho1`` of the radius over ``r1``).
         cutoff: the drag arc ends where density < ``exp(-cutoff)`` x the perigee density.
         lateral: static; whether the lateral-force rates (3.1) are computed.
         nodes: static; Gauss-Legendre nodes per half-revolution.

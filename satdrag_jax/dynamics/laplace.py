@@ -108,14 +108,15 @@ def _scale_height(prm, rp):
 
 
 def lambda_p(y, prm):
-    """The large parameter ``lambda p = e p / h`` of the expansions, eq. (1.15).
+    """The large parameter ``lambda p = e p / h`` of the expansions, eqs. (1.13), (1.15).
 
     Args:
         y: state vector (see :mod:`satdrag_jax.dynamics.exact`).
         prm: :class:`satdrag_jax.params.Params`; only ``prm.atmosphere`` is used.
 
     Returns:
-        ``e p r1 / H`` (zero for a circular orbit). The rates of :func:`rates` are good to
+        ``e p r1 / H``, nondimensional, with ``H`` the local scale height at perigee (zero for
+        a circular orbit). The rates of :func:`rates` are good to
         1e-2 relative where it exceeds :data:`VALID_LAMBDA_P` (for a given lift law,
         ``VALID_LAMBDA_P_BY_CONTROL[control]``).
     """
@@ -139,6 +140,9 @@ def rates(y, prm, control: str, lateral: bool) -> jnp.ndarray:
         Averaged ``dy/dtau``, shape ``(7,)``; the ``tau`` component is 1. For ``e = 0``, where
         the asymptotics do not apply, the element rates are zero (finite, with finite
         gradients) and :func:`lambda_p` is 0.
+
+    Raises:
+        ValueError: for a ``control`` not in :data:`CONTROLS`.
     """
     if control not in CONTROLS:
         raise ValueError(f"control must be one of {CONTROLS}, got {control!r}")
