@@ -16,13 +16,20 @@ import statistics
 import time
 from pathlib import Path
 
-import jax
-import numpy as np
+# One XLA host device per core (set before JAX starts), so that the batch can be split over
+# the cores as `satdrag sweep` splits it; --devices 1 measures one device.
+_CORES = os.cpu_count() or 1
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + f" --xla_force_host_platform_device_count={_CORES}").strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 import satdrag_jax as sd  # noqa: E402
-from satdrag_jax import models  # noqa: E402
+from satdrag_jax import models, study  # noqa: E402
 
 
 def _time(fn, *args, repeats):
@@ -38,14 +45,26 @@ def _time(fn, *args, repeats):
     return compile_s, statistics.median(runs)
 
 
+def _describe(config):
+    if config.method == "rk4":
+        return f"RK4, {config.steps_per_rev} steps per drag arc"
+    if config.method == "collocation":
+        return (f"Gauss collocation, {config.collocation_nodes} nodes x "
+                f"{config.collocation_iterations} sweeps per half arc")
+    return f"adaptive, rtol {config.rtol:g}"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--steps", type=int, default=None, help="RK4 steps per revolution")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="scenario override, e.g. solver.method=rk4 (repeatable)")
+    ap.add_argument("--devices", type=int, default=len(jax.devices()),
+                    help="host devices to split the batch over (default: one per core)")
     args = ap.parse_args()
 
-    over = {} if args.steps is None else {"solver.steps_per_rev": args.steps}
+    over = dict(kv.split("=", 1) for kv in args.set)
     sc = sd.load_scenario("paper-1", **over)
     config, values = models.split(sc)
     single = models._jitted(config, "exact", 0)
@@ -56,12 +75,26 @@ def main():
     fixed = {k: v for k, v in values.items() if k != "atmosphere.H_km"}
     batch = models._jitted_batch(config, "exact", ("atmosphere.H_km",))
     cb, rb = _time(batch, fixed, {"atmosphere.H_km": H}, repeats=args.repeats)
+    rows_dev = []
+    if args.devices > 1:
+        from jax.sharding import NamedSharding
+        from jax.sharding import PartitionSpec as P
+
+        devices = tuple(jax.devices()[: args.devices])
+        mesh, fn = study._sharded(config, "exact", ("atmosphere.H_km",), devices)
+        member = NamedSharding(mesh, P("member"))
+        varying = {"atmosphere.H_km": jax.device_put(H, member)}
+        cd, rd = _time(fn, jax.device_put(fixed, NamedSharding(mesh, P())), varying,
+                       repeats=args.repeats)
+        rows_dev.append(f"| batch of {args.batch}, split over {args.devices} host devices "
+                        f"(one per core) | {cd:.2f} | {rd / args.batch * 1e3:.3f} |")
 
     lines = [
-        f"# Exact model speed, paper-1 (RK4, {config.steps_per_rev} steps/rev)",
+        f"# Exact model speed, paper-1 ({_describe(config)})",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.platform()};"
-        f" jax {jax.__version__}. Command: `python benchmarks/exact_speed.py --batch {args.batch}`",
+        f" jax {jax.__version__}. Command: `python benchmarks/exact_speed.py --batch {args.batch}"
+        + "".join(f" --set {kv}" for kv in args.set) + "`",
         "",
         f"paper-1 result: {result.revolutions:.2f} revolutions, {result.t_hours:.4f} h, "
         f"drp {result.drp_km:.4f} km",
@@ -69,7 +102,8 @@ def main():
         "| case | compile (s) | run (ms per trajectory) |",
         "|---|---:|---:|",
         f"| alone | {c1:.2f} | {r1 * 1e3:.2f} |",
-        f"| batch of {args.batch} (H from 18 to 22 km) | {cb:.2f} | {rb / args.batch * 1e3:.3f} |",
+        f"| batch of {args.batch} (H from 18 to 22 km), one device | {cb:.2f} | {rb / args.batch * 1e3:.3f} |",
+        *rows_dev,
     ]
     text = "\n".join(lines)
     print(text)

@@ -54,7 +54,9 @@ class Result(NamedTuple):
     Attributes:
         status: 0 stopped (a stop condition reached), 1 reentered (perigee below the Earth's
             surface), 2 step_limit, 3 invalid (see :data:`STATUS_NAMES`).
-        revolutions: true-anomaly turns since the start, ``(theta_end - theta0) / (2 pi)``.
+        revolutions: true-anomaly turns since the start, ``(theta_end - theta0) / (2 pi)``
+            ("exact"); the mean count ``int dtau / T`` (1.11) for the averaged models; NaN
+            for "analytic".
         t_hours: time at the end, hours.
         e: eccentricity at the end.
         p_km: focal parameter, km.
@@ -65,14 +67,19 @@ class Result(NamedTuple):
         i_deg: inclination, deg.
         node_deg: longitude of the ascending node, deg.
         omega_deg: argument of perigee from the node, deg.
-        lambda_p_min: the smallest ``lambda p = e p r1 / H(r_pi)`` at the start and the end of
-            the run: the large parameter of the Laplace asymptotics (1.15).
+        lambda_p_min: the smallest ``lambda p = e p r1 / H(r_pi)`` (nondimensional) at the
+            start and the end of the run: the large parameter of the Laplace asymptotics
+            (1.13)-(1.15).
         in_validity: whether the model was used inside its domain of validity: always true for
             "exact" and "averaged"; for "laplace" and "analytic", ``lambda_p_min >=`` the
             threshold of :data:`satdrag_jax.dynamics.laplace.VALID_LAMBDA_P_BY_CONTROL`
             (where the asymptotic rates are within 1e-2 of the numerical average).
         history: ``None``, or a dict of arrays (``HISTORY_FIELDS``): for "exact" sampled once
             per revolution, for the averaged models at evenly spaced times; unused rows are NaN.
+            Units as in the field names (hours, km, deg).
+
+    For an invalid trajectory (status 3) every numeric field but ``status`` is NaN and
+    ``in_validity`` is false.
     """
 
     status: Any
@@ -204,7 +211,19 @@ def _slow_to_result(final, prm: Params, config: Config, model: str) -> Result:
 
 
 def analytic_coverage(scenario: Scenario) -> str | None:
-    """Why the closed forms do not cover a scenario, or ``None`` when they do."""
+    """Why the closed forms do not cover a scenario, or ``None`` when they do.
+
+    The closed forms (1.23)-(1.26), (2.7)-(2.8), (3.3) give the state at ``e = stop.e``
+    starting at perigee, for ballistic flight, constant lift, the control (2.1) or a lateral
+    force (not the control together with a lateral force); not for (2.9).
+
+    Args:
+        scenario: a loaded :class:`Scenario`.
+
+    Returns:
+        A one-line reason (the message :func:`run` raises as a :class:`ScenarioError`), or
+        ``None``.
+    """
     v = scenario.values
     if "stop.e" not in v:
         return ("model 'analytic': the closed forms give the state as a function of e; the "
@@ -344,7 +363,14 @@ def run(scenario: Scenario | str, model: str = "exact", history: bool | int = Fa
             run is then solved twice, once for its end time). "analytic" has no history.
 
     Returns:
-        :class:`Result` of NumPy scalars.
+        :class:`Result` of NumPy scalars (hours, km, deg). A trajectory that leaves the
+        admissible region (``e >= 1``, a non-finite state) ends with status 3 (invalid)
+        rather than an error.
+
+    Raises:
+        ScenarioError: a scenario that does not load or validate, an unknown ``model``, or a
+            scenario that "analytic" does not cover (:func:`analytic_coverage`).
+        RuntimeError: if float64 is not enabled (``jax_enable_x64``).
     """
     from .constants import hours_to_tau
     from .scenario import load_scenario
@@ -404,12 +430,20 @@ def run_batch(scenario: Scenario | str, varying: Mapping[str, Any], model: str =
     Args:
         scenario: the base scenario.
         varying: dotted keys mapped to 1-D arrays of equal length, e.g.
-            ``{"atmosphere.H_km": np.linspace(15, 25, 1024)}``.
+            ``{"atmosphere.H_km": np.linspace(15, 25, 1024)}``, each in the unit its name
+            carries (``_km``, ``_deg``, ...; ``orbit.e0``, ``vehicle.eps``, ``vehicle.cx``
+            nondimensional).
         model: see :func:`run`.
 
     Returns:
         :class:`Result` of NumPy arrays, one entry per member. A member with inadmissible
         values has status 3 (invalid) and NaN results; the others are unaffected.
+
+    Raises:
+        ScenarioError: as for :func:`run`; an unknown or non-numeric key; arrays that are not
+            1-D or not of one length; varying one factor of ``vehicle.eps`` where the
+            scenario gives ``vehicle.eps`` itself without all of its factors.
+        RuntimeError: if float64 is not enabled.
     """
     from .scenario import load_scenario
 
@@ -456,7 +490,9 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
 
     Args:
         scenario: the base scenario.
-        params: the dotted keys that make up the vector, in order.
+        params: the dotted keys that make up the vector, in order; each entry of ``x`` is in
+            the unit its key names (``atmosphere.H_km`` in km, ``vehicle.eps``
+            nondimensional, ...).
         model: see :func:`run`.
         t_hours: optional 1-D array of times (hours from the start, increasing): the
             Result's ``history`` then holds the state at these times (NaN after the stop),
@@ -465,7 +501,14 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
             "analytic" has no time history.
 
     Returns:
-        ``f(x) -> Result`` with ``x`` of shape ``(len(params),)``.
+        ``f(x) -> Result`` with ``x`` of shape ``(len(params),)``; ``f`` raises
+        :class:`ScenarioError` for another shape. Inadmissible values of ``x`` give status 3
+        (invalid) and NaN results, not an error.
+
+    Raises:
+        ScenarioError: as for :func:`run_batch`; a ``t_hours`` that is not a non-empty 1-D
+            array of increasing times >= 0; ``t_hours`` with "analytic".
+        RuntimeError: if float64 is not enabled.
     """
     from .constants import hours_to_tau
     from .scenario import load_scenario
@@ -502,18 +545,34 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
     @f.defjvp
     def f_jvp(primals, tangents):
         (x,), (t,) = primals, tangents
-        out = raw(x)
-        leaves, treedef = jax.tree_util.tree_flatten(out)
-        floating = [jnp.issubdtype(v.dtype, jnp.floating) for v in leaves]
+        shapes, treedef = jax.tree_util.tree_flatten(jax.eval_shape(raw, x))
+        floating = [jnp.issubdtype(v.dtype, jnp.floating) for v in shapes]
 
-        def float_leaves(xx):
+        def split(xx):
             vals = jax.tree_util.tree_leaves(raw(xx))
-            return [v for v, fl in zip(vals, floating) if fl]
+            return ([v for v, fl in zip(vals, floating) if fl],
+                    [v for v, fl in zip(vals, floating) if not fl])
 
-        jac = iter(jax.jacfwd(float_leaves)(x))  # each: shape (..., n)
-        tangents_out = [next(jac) @ t if fl else jnp.zeros(v.shape, jax.dtypes.float0)
-                        for v, fl in zip(leaves, floating)]
-        return out, jax.tree_util.tree_unflatten(treedef, tangents_out)
+        # The Jacobian column by column (a jvp per parameter, vmapped), with the primal solved
+        # once alongside (it does not depend on the tangents): jacfwd after a separate
+        # forward solve cost one solve more. The tangent is then linear in t by construction
+        # (jac @ t), which is what lets reverse mode transpose it.
+        def push(v):
+            return jax.jvp(split, (x,), (v,), has_aux=True)
+
+        eye = jnp.eye(x.shape[0], dtype=x.dtype)
+        out_f, jac, out_other = jax.vmap(push, out_axes=(None, -1, None))(eye)
+        out_f, jac, out_other = iter(out_f), iter(jac), iter(out_other)
+        leaves, tangents_out = [], []
+        for v, fl in zip(shapes, floating):
+            if fl:
+                leaves.append(next(out_f))
+                tangents_out.append(next(jac) @ t)  # each jac: shape (..., n)
+            else:
+                leaves.append(next(out_other))
+                tangents_out.append(jnp.zeros(v.shape, jax.dtypes.float0))
+        return (jax.tree_util.tree_unflatten(treedef, leaves),
+                jax.tree_util.tree_unflatten(treedef, tangents_out))
 
     def checked(x):
         x = jnp.asarray(x, dtype=jnp.float64)

@@ -26,7 +26,13 @@ DEG = jnp.pi / 180.0
 
 
 class Config(NamedTuple):
-    """Static (compile-time) choices of a scenario."""
+    """Static (compile-time) choices of a scenario.
+
+    Each field is the scenario key it comes from (``vehicle.control``, ``atmosphere.model``,
+    ``solver.*``; ``size_key`` the one of ``orbit.p0_km``/``rp0_km``/``hp0_km`` given,
+    ``eps_given`` whether ``vehicle.eps`` is given rather than its factors). ``rtol``,
+    ``atol`` and ``averaged_rtol`` are nondimensional (the state is nondimensional).
+    """
 
     control: str
     atmosphere: str
@@ -41,6 +47,8 @@ class Config(NamedTuple):
     time_stop: bool  # whether stop.days is set (a time stop may then fall in a coast)
     quadrature_nodes: int = 16  # Gauss-Legendre nodes per half-revolution (averaged model)
     averaged_rtol: float = 1e-7  # tolerance of the averaged models' adaptive solver
+    collocation_nodes: int = 16  # Gauss nodes per half drag arc (exact model, "collocation")
+    collocation_iterations: int = 2  # Picard sweeps per half drag arc (one more when cold)
     analytic_order: int = 2  # closed forms: 2 = (1.23), (1.26); 1 = El'iasberg's first order
     # atmosphere "msis": (F10.7 sfu, 81-day mean F10.7 sfu, Ap, day of year or None = annual)
     msis: tuple | None = None
@@ -55,7 +63,8 @@ class Params(NamedTuple):
         eps, cx, cy, cn, c1: small parameter (1.4) and aerodynamic coefficients.
         r1_km: drag radius, km (for converting results back).
         r_earth: Earth's radius over ``r1`` (re-entry when the perigee falls below it).
-        e_stop, rp_stop, tau_stop: stop conditions (``-inf``/``inf`` where not set).
+        e_stop, rp_stop, tau_stop: stop conditions: eccentricity, perigee radius over
+            ``r1``, time in ``tau`` (``-inf``/``inf`` where not set).
         cutoff: the drag arc ends where density < exp(-cutoff) x perigee density.
         valid: whether the values are physically admissible (checked inside jit for batches).
     """
@@ -82,7 +91,11 @@ class Params(NamedTuple):
 
 
 def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
-    """Static configuration and float values (dotted keys) of a scenario."""
+    """Static configuration and float values (dotted keys) of a scenario.
+
+    The values keep the scenario's units (``_km``, ``_deg``, ``_days``, ``_kg_m3``, ...);
+    :func:`build` converts them. The msis activity keys go into the config, not the values.
+    """
     v = scenario.values
     config = Config(
         control=v["vehicle.control"],
@@ -97,6 +110,8 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
         lateral=v["vehicle.cn"] != 0.0,
         time_stop="stop.days" in v,
         quadrature_nodes=int(v["solver.quadrature_nodes"]),
+        collocation_nodes=int(v["solver.collocation_nodes"]),
+        collocation_iterations=int(v["solver.collocation_iterations"]),
         averaged_rtol=float(v["solver.averaged_rtol"]),
         analytic_order=int(v["solver.analytic_order"]),
         msis=msis_activity(v) if v["atmosphere.model"] == "msis" else None,
@@ -109,6 +124,14 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
 
 def msis_atmosphere(config: Config, r1_km):
     """The msis profile of ``config.msis`` normalised at ``r1_km``, and ``ln rho(r1)`` (kg/m^3).
+
+    Args:
+        config: a :class:`Config` with ``msis = (f107 sfu, f107a sfu, ap, day_of_year)``.
+        r1_km: the drag radius, km (traceable).
+
+    Returns:
+        ``(TabulatedLogSpline, ln_rho1)``: radii over ``r1``, densities over ``rho(r1)``, and
+        ``ln`` of ``rho(r1)`` in kg/m^3.
 
     Raises:
         ScenarioError: if the optional package pymsis is not installed.
@@ -127,7 +150,16 @@ def msis_atmosphere(config: Config, r1_km):
 def build(values: dict, config: Config) -> Params:
     """Nondimensional :class:`Params` from float values keyed by dotted scenario keys.
 
-    Pure ``jax.numpy``: traceable, vmappable and differentiable in every value.
+    Pure ``jax.numpy``: traceable, vmappable and differentiable in every value. Lengths are
+    divided by ``r1`` (``atmosphere.r1_km``), angles converted from deg to rad,
+    ``stop.days`` to ``tau``; without ``vehicle.eps``, ``eps = rho1 r1 S / (2 m)``, eq. (1.4),
+    from ``rho1_kg_m3`` (kg/m^3), ``r1`` in m, ``area_m2`` (m^2) and ``mass_kg`` (kg).
+    Inadmissible values are not an error here: they make ``Params.valid`` false, which the
+    models turn into status 3 (invalid).
+
+    Raises:
+        ScenarioError: if an msis activity key is among ``values`` (it is static), or the
+            msis atmosphere is used without the optional package pymsis.
     """
     for key in MSIS_ACTIVITY_KEYS:
         if key in values:

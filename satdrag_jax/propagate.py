@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -28,7 +29,10 @@ from . import kepler
 from .dynamics import exact
 from .dynamics.averaged import arc_half_width
 from .dynamics.exact import DELTA, INC, NODE, TAU, Forces, K, P, Q
-from .integrate import adaptive_segment, rk4_segment, rk4_step
+from .integrate import (
+    Segment,
+    adaptive_segment, collocation_crossed, collocation_solve, rk4_segment, rk4_step,
+)
 from .params import Config, Params
 
 TWO_PI = 2.0 * jnp.pi
@@ -39,9 +43,16 @@ STOPPED = 0  # a stop condition was reached
 REENTERED = 1  # the perigee fell below the Earth's surface
 STEP_LIMIT = 2  # max_revolutions passes of the loop without reaching a stop
 INVALID = 3  # inadmissible parameters, or the state left the admissible region (e >= 1, NaN)
+PENDING = -2  # internal: the pass just tried crosses a stop; it is redone with the stop located
 STATUS_NAMES = {STOPPED: "stopped", REENTERED: "reentered", STEP_LIMIT: "step_limit", INVALID: "invalid"}
 
 _ALIGN_ITERATIONS = 2
+# A collocation pass whose estimated error left (Collocation.residual, relative to the
+# increments over the arc) exceeds this has not converged: the drag is too strong for the
+# Picard iteration (deep in the atmosphere, the last passes before re-entry), and that pass and
+# every later one are integrated by RK4 instead. On paper-1 a warm pass estimates ~1e-10, the
+# cold first pass ~1e-7.
+_COLLOCATION_RESIDUAL = 1e-6
 
 
 class Final(NamedTuple):
@@ -63,6 +74,10 @@ class _Carry(NamedTuple):
     status: jnp.ndarray
     n: jnp.ndarray
     history: jnp.ndarray | None
+    # Collocation only: node increments of the last pass's two half arcs, (2, state, nodes),
+    # the first iterate of the next pass; and whether that pass was a whole drag arc.
+    guess: jnp.ndarray | None = None
+    warm: jnp.ndarray | None = None
 
 
 def _unwrap(raw, previous):
@@ -139,20 +154,37 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
     n_half = config.steps_per_rev // 2
     controlled = config.control != "none"
     rates = functools.partial(exact.rates_longitude, lateral=config.lateral)
+    # The adaptive solver locates stops inside its own loop; the fixed schemes march passes
+    # without looking for them and, when a pass would cross one, redo that pass once after the
+    # loop with the stop located (under vmap a located stop in the loop costs every member
+    # every pass).
+    locate_in_loop = config.method == "adaptive"
 
     def event(y):
         return jnp.min(_events(y, prm))
 
-    def segment(x0, x1, y0, forces):
+    def segment(x0, x1, y0, forces, locate, guess=None, warm=None, method=config.method):
+        """One half arc: ``(Segment, crossed, node increments or None)``; a stop is located
+        only if ``locate``. ``crossed`` also flags a collocation pass that did not converge."""
         args = (forces, prm.atmosphere)
-        if config.method == "rk4":
-            return rk4_segment(rates, x0, x1, y0, n_half, args, event)
-        return adaptive_segment(rates, x0, x1, y0, args, event, rtol=config.rtol, atol=config.atol)
+        if method == "rk4":
+            s = rk4_segment(rates, x0, x1, y0, n_half, args, event if locate else None)
+            return s, s.hit if locate else event(s.y) <= 0.0, None
+        if method == "collocation":
+            # Warm (the last pass a whole arc): its increments start the iteration, which
+            # saves a sweep (paper-1, 16 nodes: cold 3 sweeps 7e-11 in t, warm 2 the same).
+            c = collocation_solve(rates, x0, x1, y0, args, config.collocation_nodes,
+                                  config.collocation_iterations, jnp.where(warm, guess, 0.0))
+            incr = c.ys - y0[:, None]
+            unconverged = ~(c.residual <= _COLLOCATION_RESIDUAL)
+            return Segment(x1, c.y1, jnp.array(False)), collocation_crossed(c, event) | unconverged, incr
+        s = adaptive_segment(rates, x0, x1, y0, args, event, rtol=config.rtol, atol=config.atol)
+        return s, s.hit, None
 
     def forces(after_perigee):
         return Forces(prm.eps, prm.cx, _lift(config, prm, after_perigee), prm.cn)
 
-    def body(c: _Carry) -> _Carry:
+    def body(c: _Carry, locate: bool, method: str = config.method) -> _Carry:
         y, L = c.y, c.L
         e = exact.eccentricity(y)
         sigma = _sigma(y, c.sigma)
@@ -174,7 +206,9 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
 
         # 2. The drag arc, in two halves meeting at perigee.
         f1 = forces(False)
-        s1 = segment(x_a, x_mid, y_coast, f1)
+        colloc = method == "collocation"
+        s1, crossed1, incr1 = segment(x_a, x_mid, y_coast, f1, locate,
+                                      *((c.guess[0], c.warm) if colloc else (None, None)), method=method)
         L1, y1 = s1.x, s1.y
         if controlled:
             L1a, y1a = _align(rates, L1, y1, TWO_PI * c.m, sigma, (f1, prm.atmosphere))
@@ -182,7 +216,8 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
             y1 = jnp.where(s1.hit, y1, y1a)
         x_b = jnp.maximum(Lp + theta_c, L1)
         f2 = forces(True)
-        s2 = segment(L1, x_b, y1, f2)
+        s2, crossed2, incr2 = segment(L1, x_b, y1, f2, locate,
+                                      *((c.guess[1], c.warm) if colloc else (None, None)), method=method)
         L2, y2 = s2.x, s2.y
         if controlled:
             # On a full revolution the arc ends at apogee, where the control switches too.
@@ -210,7 +245,19 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
         if hist is not None:
             row = _history_row(y_new, sigma_new)
             hist = lax.dynamic_update_index_in_dim(hist, row, jnp.minimum(n, hist.shape[0] - 1), 0)
-        return _Carry(L_new, y_new, c.m + 1, sigma_new, status, n, hist)
+        guess, warm = c.guess, c.warm
+        if colloc:
+            guess = jnp.stack([incr1, incr2])
+            warm = L <= Lp - theta_c  # this pass covered the whole arc
+        new = _Carry(L_new, y_new, c.m + 1, sigma_new, status, n, hist, guess, warm)
+        if locate:
+            return new
+        # A pass that crosses a stop is not taken: it is redone after the loop, stop located.
+        # So is one that went bad (non-finite, e >= 1): RK4 then stops at the first step past a
+        # stop, or confirms the state is invalid.
+        pending = ~coast_stop & (crossed1 | crossed2 | bad)
+        held = c._replace(status=jnp.array(PENDING, dtype=status.dtype))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(pending, a, b), held, new)
 
     y0, L0 = initial_state(prm)
     m0 = jnp.ceil((prm.theta0 - _cutoff_angle(y0, prm)) / TWO_PI)
@@ -222,8 +269,18 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
     if history:
         # Row 0 is the start, row n the state after pass n.
         hist0 = jnp.full((history + 1, 8), jnp.nan).at[0].set(_history_row(y0, prm.sigma0))
-    carry = _Carry(L0, y0, m0, prm.sigma0, status0, jnp.array(0), hist0)
-    out = lax.while_loop(lambda c: c.status == RUNNING, body, carry)
+    guess0 = warm0 = None
+    if config.method == "collocation":
+        guess0 = jnp.zeros((2, y0.shape[0], config.collocation_nodes), y0.dtype)
+        warm0 = jnp.array(False)
+    carry = _Carry(L0, y0, m0, prm.sigma0, status0, jnp.array(0), hist0, guess0, warm0)
+    out = lax.while_loop(lambda c: c.status == RUNNING, functools.partial(body, locate=locate_in_loop), carry)
+    if not locate_in_loop:
+        # From the pass flagged as crossing a stop (or, for collocation, not converging) on,
+        # RK4 with the stop located inside its step: usually that one pass.
+        out = lax.while_loop(lambda c: c.status == RUNNING,
+                             functools.partial(body, locate=True, method="rk4"),
+                             out._replace(status=jnp.where(out.status == PENDING, RUNNING, out.status)))
     return Final(out.y, out.L, out.sigma, out.status, out.n, out.history)
 
 

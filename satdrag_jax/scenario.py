@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -31,7 +32,7 @@ class ScenarioError(ValueError):
 
 CONTROLS = ("none", "perigee-raise", "perigee-lower")
 ATMOSPHERES = ("exponential", "piecewise-exponential", "msis")
-METHODS = ("rk4", "adaptive")
+METHODS = ("rk4", "adaptive", "collocation")
 
 # Mutually exclusive groups: exactly one member of the size group; eps or its three factors.
 SIZE_KEYS = ("orbit.p0_km", "orbit.rp0_km", "orbit.hp0_km")
@@ -86,14 +87,22 @@ def _iso_date(v):
     return None
 
 
-def _even_at_least(n):
+def _even_at_least(n, most=None):
     def check(v):
-        return None if (v >= n and v % 2 == 0) else f"must be an even integer >= {n}"
+        if v >= n and v % 2 == 0 and (most is None or v <= most):
+            return None
+        return f"must be an even integer >= {n}" + ("" if most is None else f" and <= {most}")
 
     return check
 
 
 _POS = _range(0.0, None, lo_open=True)
+# Angles: float64 keeps a start angle of 1e6 deg to 2e-10 deg; far beyond (1e20 deg) it keeps
+# no fraction of a turn and the exact model stalls or skips the drag.
+_ANGLE = _range(-1e6, 1e6)
+# Integers that size loops or arrays: beyond these a run would not fit in memory or time.
+_MAX_STEPS = 65536
+_MAX_REVOLUTIONS = 10**9
 _NONNEG = _range(0.0, None)
 _ANY = None
 
@@ -104,14 +113,16 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "p0_km": _Field(float, check=_POS, doc="initial focal parameter p*r1, km"),
         "rp0_km": _Field(float, check=_POS, doc="initial perigee radius (geocentric), km"),
         "hp0_km": _Field(float, check=_range(0.0, None), doc="initial perigee altitude above R_E, km"),
-        "sigma0_deg": _Field(float, 0.0, doc="line of apsides (argument of perigee) at start, deg"),
-        "theta0_deg": _Field(float, 0.0, doc="true anomaly at start, deg"),
+        "sigma0_deg": _Field(float, 0.0, check=_ANGLE,
+                             doc="line of apsides (argument of perigee) at start, deg"),
+        "theta0_deg": _Field(float, 0.0, check=_ANGLE, doc="true anomaly at start, deg"),
         "i0_deg": _Field(float, 0.0, check=_range(0.0, 180.0), doc="inclination, deg"),
-        "node0_deg": _Field(float, 0.0, doc="longitude of the ascending node, deg"),
+        "node0_deg": _Field(float, 0.0, check=_ANGLE, doc="longitude of the ascending node, deg"),
     },
     "atmosphere": {
         "model": _Field(str, "exponential", check=_choice(ATMOSPHERES), doc="density law"),
-        "r1_km": _Field(float, 6520.0, check=_POS, doc="characteristic drag radius (geocentric), km"),
+        "r1_km": _Field(float, 6520.0, check=_range(1.0, 1e6),
+                        doc="characteristic drag radius (geocentric), km"),
         "H_km": _Field(float, 20.0, check=_POS,
                        doc="density scale height, km (exponential model; the piecewise and "
                        "msis models take their scale heights from their profiles)"),
@@ -144,12 +155,16 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "days": _Field(float, check=_POS, doc="stop after this long, days"),
     },
     "solver": {
-        "method": _Field(str, "rk4", check=_choice(METHODS), doc="fixed-step RK4 or adaptive"),
-        "steps_per_rev": _Field(int, 64, check=_even_at_least(8),
+        "method": _Field(str, "collocation", check=_choice(METHODS), doc="exact model: fixed-step RK4, adaptive Dormand-Prince, or Gauss collocation"),
+        "steps_per_rev": _Field(int, 64, check=_even_at_least(8, _MAX_STEPS),
                                 doc="RK4 steps over the drag arc of one revolution"),
+        "collocation_nodes": _Field(int, 16, check=_range(2, 128),
+                                    doc="Gauss nodes per half drag arc (method collocation)"),
+        "collocation_iterations": _Field(int, 2, check=_range(1, 64),
+                                         doc="Picard sweeps per half drag arc (method collocation)"),
         "rtol": _Field(float, 1e-11, check=_range(1e-15, 1e-2), doc="adaptive relative tolerance"),
         "atol": _Field(float, 1e-13, check=_range(1e-18, 1e-2), doc="adaptive absolute tolerance"),
-        "max_revolutions": _Field(int, 200000, check=_range(1, None), doc="step limit"),
+        "max_revolutions": _Field(int, 200000, check=_range(1, _MAX_REVOLUTIONS), doc="step limit"),
         "cutoff": _Field(float, 40.0, check=_range(5.0, 700.0),
                          doc="drag arc ends where density/perigee density < exp(-cutoff)"),
         "quadrature_nodes": _Field(int, 16, check=_range(4, 256),
@@ -174,14 +189,15 @@ SCHEMA["attitude"] = {
     "f": _Field(int, 1, check=_choice((-1, 1)), doc="f = sign F, restoring-moment sign (4.1)"),
     "cx0": _Field(float, 1.0, check=_POS, doc="drag law Cx = cx0 - c1 cos(2 alpha)"),
     "c1": _Field(float, 0.0, check=_NONNEG, doc="drag law Cx = cx0 - c1 cos(2 alpha), c1 < cx0"),
-    "phi0_deg": _Field(float, 0.0, doc="initial axis angle phi from sigma's reference, deg"),
+    "phi0_deg": _Field(float, 0.0, check=_ANGLE,
+                       doc="initial axis angle phi from sigma's reference, deg"),
     "rate0_rot_per_rev": _Field(float, required=True,
                                 doc="initial dphi/dtau over the mean motion, rotations/rev"),
-    "n": _Field(int, check=_range(1, None), doc="resonance Omega = n omega / s (omit: none)"),
-    "s": _Field(int, check=_range(1, None), doc="resonance Omega = n omega / s (omit: none)"),
+    "n": _Field(int, check=_range(1, 10**6), doc="resonance Omega = n omega / s (omit: none)"),
+    "s": _Field(int, check=_range(1, 10**6), doc="resonance Omega = n omega / s (omit: none)"),
     "span_kappa_tau": _Field(float, 10.0, check=_range(0.0, 1000.0, lo_open=True),
                              doc="run length kappa * tau (tau ~ 1/kappa)"),
-    "steps_per_rev": _Field(int, 512, check=_even_at_least(64),
+    "steps_per_rev": _Field(int, 512, check=_even_at_least(64, _MAX_STEPS),
                             doc="RK4 steps per revolution, exact coupled system"),
 }
 
@@ -190,6 +206,13 @@ TOP_LEVEL = {"name"}
 
 def _fmt(v):
     return repr(v) if isinstance(v, str) else f"{v!r}"
+
+
+def _name(text) -> str:
+    """A key or section name for a message: as given, or quoted if it holds a line break or
+    another non-printable character (so that every message stays on one line)."""
+    text = str(text)
+    return text if text.isprintable() else repr(text)
 
 
 def _coerce(key: str, value: Any, field: _Field):
@@ -207,8 +230,15 @@ def _coerce(key: str, value: Any, field: _Field):
         except ValueError:
             what = "an integer" if kind is int else "a number"
             raise ScenarioError(f"{key} = {_fmt(value)}: must be {what}") from None
+    if isinstance(value, numbers.Integral) and not isinstance(value, int):
+        value = int(value)  # a NumPy integer (NumPy booleans are not numbers.Integral)
+    elif isinstance(value, numbers.Real) and not isinstance(value, (int, float)):
+        value = float(value)  # a NumPy float
     if not isinstance(value, (int, float)):
         raise ScenarioError(f"{key} = {_fmt(value)}: must be a number")
+    if isinstance(value, int) and value.bit_length() > 1024:  # beyond any float64
+        raise ScenarioError(f"{key}: an integer of {value.bit_length()} bits is out of range; "
+                            "must be a finite number")
     if kind is int:
         if isinstance(value, float) and not value.is_integer():
             raise ScenarioError(f"{key} = {_fmt(value)}: must be an integer")
@@ -225,7 +255,9 @@ class Scenario:
 
     Attributes:
         name: the scenario's name.
-        values: every set key as ``"section.key" -> value`` (defaults filled in), read-only.
+        values: every set key as ``"section.key" -> value`` (defaults filled in), read-only,
+            in the units the key names carry (``_km``, ``_deg``, ``_kg_m3``, ``_m2``, ``_kg``,
+            ``days``; ``e``, ``eps``, ``cx``, ``cy``, ``cn``, ``c1`` nondimensional).
     """
 
     name: str
@@ -235,10 +267,17 @@ class Scenario:
         return self.values[key]
 
     def get(self, key: str, default=None):
+        """The value of a dotted key (in the unit its name carries), or ``default`` if unset."""
         return self.values.get(key, default)
 
     def replace(self, **overrides) -> Scenario:
-        """A new scenario with dotted-key overrides applied (``**{"atmosphere.H_km": 25.0}``)."""
+        """A new scenario with dotted-key overrides applied (``**{"atmosphere.H_km": 25.0}``).
+
+        Validated as :func:`load_scenario` validates a file.
+
+        Raises:
+            ScenarioError: an unknown key or an inadmissible value (the message names it).
+        """
         return _build(self.name, _nested(self.values), overrides)
 
     def numeric_keys(self) -> tuple[str, ...]:
@@ -286,7 +325,8 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
             continue
         if section not in SCHEMA:
             raise ScenarioError(
-                f"[{section}]: unknown section; allowed: " + ", ".join(f"[{s}]" for s in SCHEMA)
+                f"[{_name(section)}]: unknown section; allowed: "
+                + ", ".join(f"[{s}]" for s in SCHEMA)
             )
         if not isinstance(content, Mapping):
             raise ScenarioError(f"{section} = {_fmt(content)}: must be a table [{section}]")
@@ -295,7 +335,8 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
             key = f"{section}.{k}"
             if k not in SCHEMA[section]:
                 raise ScenarioError(
-                    f"{key}: unknown key; allowed in [{section}]: " + ", ".join(SCHEMA[section])
+                    f"{_name(key)}: unknown key; allowed in [{section}]: "
+                    + ", ".join(SCHEMA[section])
                 )
             flat[key] = v
     for raw_key, v in overrides.items():
@@ -303,7 +344,7 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
         section, _, k = key.partition(".")
         if section not in SCHEMA or k not in SCHEMA[section]:
             known = ", ".join(f"{s}.{f}" for s in SCHEMA for f in SCHEMA[s])
-            raise ScenarioError(f"{key}: unknown key; allowed: {known}")
+            raise ScenarioError(f"{_name(key)}: unknown key; allowed: {known}")
         given.add(section)
         # Setting one member of an exclusive group replaces the others.
         for group in (SIZE_KEYS, EPS_FACTORS + ("vehicle.eps",), ATTITUDE_STRENGTH_KEYS):
@@ -337,8 +378,9 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
     _check_attitude(values)
     if values["atmosphere.model"] == "msis":
         msis_activity(values)  # the date is in the space-weather file and gives what it must
-    if not isinstance(name, str) or not name:
-        raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string")
+    if not isinstance(name, str) or not name or not name.isprintable():
+        raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string of printable "
+                            "characters")
     return Scenario(name=name, values=MappingProxyType(values))
 
 
@@ -467,7 +509,10 @@ def msis_activity(values: Mapping[str, Any]) -> tuple[float, float, float, int |
 
 
 def perigee_radius_km(values: Mapping[str, Any]) -> float:
-    """Initial perigee radius (km) from whichever of p0_km, rp0_km, hp0_km is set."""
+    """Initial perigee radius (geocentric, km) from whichever of p0_km, rp0_km, hp0_km is set.
+
+    ``p0_km / (1 + e0)``, ``rp0_km``, or ``R_E_KM + hp0_km`` (``R_E_KM`` = 6378.137 km).
+    """
     if "orbit.p0_km" in values:
         return values["orbit.p0_km"] / (1.0 + values["orbit.e0"])
     if "orbit.rp0_km" in values:
@@ -482,7 +527,11 @@ def builtin_names() -> list[str]:
 
 
 def builtin_text(name: str) -> str:
-    """The TOML text of a built-in scenario (with its comments)."""
+    """The TOML text of a built-in scenario (with its comments).
+
+    Raises:
+        FileNotFoundError: if ``name`` is not among :func:`builtin_names`.
+    """
     return (resources.files("satdrag_jax") / "scenarios" / f"{name}.toml").read_text()
 
 
@@ -500,7 +549,8 @@ def load_scenario(name_or_path: str | Path | Scenario, **overrides) -> Scenario:
         A validated, immutable :class:`Scenario`.
 
     Raises:
-        ScenarioError: with a one-line message naming the field, its value and what is allowed.
+        ScenarioError: with a one-line message naming the field, its value and what is allowed
+            (also for a missing or unreadable file and malformed TOML).
     """
     if isinstance(name_or_path, Scenario):
         return name_or_path.replace(**overrides) if overrides else name_or_path
@@ -521,7 +571,7 @@ def load_scenario(name_or_path: str | Path | Scenario, **overrides) -> Scenario:
             raise ScenarioError(f"scenario {label!r}: cannot read file ({exc})") from None
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer of > 4300 digits
         raise ScenarioError(f"scenario {label!r}: malformed TOML ({exc})") from None
     name = data.get("name", Path(label).stem)
     return _build(name, data, overrides)

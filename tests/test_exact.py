@@ -104,19 +104,35 @@ def test_rk4_order_is_four():
     assert 3.5 < slope < 4.5, (errs, slope)
 
 
-def test_default_steps_are_converged(paper1):
-    """The default steps per revolution agree with twice as many to 1e-8 in t and e."""
-    fine = sd.run(sd.load_scenario("paper-1", **{"solver.steps_per_rev": 128}))
+def test_default_collocation_is_converged(paper1):
+    """The default method (Gauss collocation, 16 nodes, 2 warm sweeps per half arc) agrees
+    with 24 nodes and 4 sweeps to 1e-8 in t and e (measured: 1.1e-10 in t)."""
+    fine_keys = {"solver.collocation_nodes": 24, "solver.collocation_iterations": 4}
+    fine = sd.run(sd.load_scenario("paper-1", **fine_keys))
     assert abs(paper1.t_hours / fine.t_hours - 1) < 1e-8
     days = {"stop.e": 0.0, "stop.days": 30.0}
     a = sd.run(sd.load_scenario("paper-1", **days))
-    b = sd.run(sd.load_scenario("paper-1", **days, **{"solver.steps_per_rev": 128}))
+    b = sd.run(sd.load_scenario("paper-1", **days, **fine_keys))
+    assert abs(a.e / b.e - 1) < 1e-8
+
+
+def test_default_rk4_steps_are_converged(paper1):
+    """RK4's default steps per revolution agree with twice as many to 1e-8 in t and e, and
+    with the default collocation to the same."""
+    rk4 = {"solver.method": "rk4"}
+    a = sd.run(sd.load_scenario("paper-1", **rk4))
+    fine = sd.run(sd.load_scenario("paper-1", **rk4, **{"solver.steps_per_rev": 128}))
+    assert abs(a.t_hours / fine.t_hours - 1) < 1e-8
+    assert abs(paper1.t_hours / fine.t_hours - 1) < 1e-8
+    days = {"stop.e": 0.0, "stop.days": 30.0}
+    a = sd.run(sd.load_scenario("paper-1", **days, **rk4))
+    b = sd.run(sd.load_scenario("paper-1", **days, **rk4, **{"solver.steps_per_rev": 128}))
     assert abs(a.e / b.e - 1) < 1e-8
 
 
 def test_adaptive_solver_agrees_with_rk4():
     over = {"stop.e": 0.3}
-    a = sd.run(sd.load_scenario("paper-1", **over))
+    a = sd.run(sd.load_scenario("paper-1", **over, **{"solver.method": "rk4"}))
     b = sd.run(sd.load_scenario("paper-1", **over, **{"solver.method": "adaptive"}))
     assert b.status_name == "stopped"
     assert abs(a.t_hours / b.t_hours - 1) < 1e-8
@@ -167,3 +183,30 @@ def test_circular_orbits_work(tmp_path):
     assert np.isfinite(r.e) and r.e < 1e-3 and r.drp_km < 0
     r = sd.run(sd.load_scenario(sc, **{"orbit.e0": 0.002, "orbit.hp0_km": 180.0, "stop.days": 5.0}))
     assert r.status_name in ("stopped", "reentered") and np.isfinite(r.t_hours) and r.drp_km < 0
+
+
+@pytest.mark.parametrize("name", ["paper-2-raise", "paper-3-lateral"])
+def test_collocation_agrees_with_fine_rk4(name):
+    """The switched lift (2.1) and the lateral force (3.1), 10 days: the default collocation
+    and RK4 at 256 steps per drag arc agree to 1e-8 (the convergence standard of the default
+    settings) in every element, angles in degrees. Measured on paper-2-raise: 8e-11 in e,
+    2.9e-9 deg in sigma (16 nodes; 24 nodes and RK4 at 1024 steps agree to 1e-12)."""
+    over = {"stop.days": 10.0, "stop.e": 0.0}
+    a = sd.run(sd.load_scenario(name, **over))
+    b = sd.run(sd.load_scenario(name, **over, **{"solver.method": "rk4", "solver.steps_per_rev": 256}))
+    assert a.status_name == b.status_name == "stopped"
+    for field in ("e", "p_km", "rp_km", "sigma_deg", "i_deg", "node_deg", "omega_deg", "revolutions"):
+        va, vb = float(getattr(a, field)), float(getattr(b, field))
+        assert abs(va - vb) <= 1e-8 * max(1.0, abs(vb)), (field, va, vb)
+
+
+def test_collocation_hands_over_to_rk4_deep_in_the_atmosphere():
+    """Re-entry through the surface: the last passes, where the Picard iteration stops
+    converging, are integrated by RK4 and the re-entry is located exactly; the time agrees
+    with an all-RK4 run."""
+    over = {"stop.perigee_altitude_km": -1000.0, "stop.e": 0.0}
+    a = sd.run(sd.load_scenario("paper-2-lower", **over))
+    b = sd.run(sd.load_scenario("paper-2-lower", **over, **{"solver.method": "rk4"}))
+    assert a.status_name == b.status_name == "reentered"
+    assert a.hp_km == pytest.approx(0.0, abs=1e-6)
+    assert abs(a.t_hours / b.t_hours - 1) < 1e-8

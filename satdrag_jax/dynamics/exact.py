@@ -117,7 +117,7 @@ def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = Tr
 def longitude_rate(L, y):
     """``dL/dtau = (1 + e cos(theta))^2 / p^(3/2)``, eq. (1.8) plus ``d(sigma)/dtau``."""
     w = 1.0 + y[K] * jnp.cos(L) + y[Q] * jnp.sin(L)
-    return w * w / y[P] ** 1.5
+    return w * w / (y[P] * jnp.sqrt(y[P]))
 
 
 def rates_longitude(L, y, args, lateral: bool = True):
@@ -130,4 +130,8 @@ def rates_longitude(L, y, args, lateral: bool = True):
         lateral: static; see :func:`rates_tau`.
     """
     forces, atmosphere = args
-    return rates_tau(L, y, forces, atmosphere, lateral) / longitude_rate(L, y)
+    cos_l, sin_l = jnp.cos(L), jnp.sin(L)
+    w = 1.0 + y[K] * cos_l + y[Q] * sin_l
+    # 1 / (dL/dtau), with p^(3/2) as p sqrt(p) (a power is an exp and a log).
+    dtau_dl = y[P] * jnp.sqrt(y[P]) / (w * w)
+    return rates_tau_cs(cos_l, sin_l, y, forces, atmosphere, lateral) * dtau_dl
