@@ -28,9 +28,15 @@ import time
 EXIT_USAGE = 2
 
 
+def _one_line(message) -> str:
+    """A message on one line: line breaks and other control characters inside it (from a
+    file name, an argument) escaped as Python would write them."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(message))
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2 (argparse's own convention)
-        self.exit(EXIT_USAGE, f"satdrag: error: {message}\n")
+        self.exit(EXIT_USAGE, f"satdrag: error: {_one_line(message)}\n")
 
 
 def _setup_jax():
@@ -59,6 +65,21 @@ def _host_devices():
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
 
 
+def _json(obj) -> str:
+    """``obj`` as one line of JSON (RFC 8259, which has no NaN or infinity: those are null)."""
+
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return json.dumps(clean(obj), allow_nan=False)
+
+
 def _parse_sets(items):
     from .scenario import ScenarioError
 
@@ -71,19 +92,29 @@ def _parse_sets(items):
     return out
 
 
+def _method(config) -> str:
+    """The exact model's integrator, as the summary line names it."""
+    if config.method == "collocation":
+        return (f" (collocation, {config.collocation_nodes} nodes x "
+                f"{config.collocation_iterations} sweeps per half arc)")
+    if config.method == "rk4":
+        return f" (rk4, {config.steps_per_rev} steps/rev)"
+    return f" (adaptive, rtol {config.rtol:g})"
+
+
 def _summary(name, model, config, result, wall):
     d = result.to_dict()
     lines = [
-        f"{name}: model {model} ({config.method}, {config.steps_per_rev} steps/rev): {d['status']}",
+        f"{name}: model {model}{_method(config) if model == 'exact' else ''}: {d['status']}",
         f"  revolutions  {d['revolutions']:.3f}",
         f"  duration     {d['t_hours']:.4f} h ({d['t_hours'] / 24.0:.4f} days)",
         f"  e            {d['e']:.6f}",
-        f"  perigee      radius {d['rp_km']:.3f} km, altitude {d['hp_km']:.3f} km, "
-        f"change {d['drp_km']:+.4f} km",
+        (f"  perigee      radius {d['rp_km']:.3f} km, altitude {d['hp_km']:.3f} km, "
+         f"change {d['drp_km']:+.4f} km"),
         f"  p            {d['p_km']:.3f} km",
         f"  apsides      sigma {d['sigma_deg']:.6f} deg",
-        f"  plane        i {d['i_deg']:.6f} deg, node {d['node_deg']:.6f} deg, "
-        f"omega {d['omega_deg']:.6f} deg",
+        (f"  plane        i {d['i_deg']:.6f} deg, node {d['node_deg']:.6f} deg, "
+         f"omega {d['omega_deg']:.6f} deg"),
         f"  wall         {wall:.2f} s",
     ]
     return "\n".join(lines)
@@ -105,7 +136,7 @@ def _cmd_run(args):
               file=sys.stderr)
     if args.json:
         out = {"scenario": sc.name, "model": args.model, **result.to_dict(), "wall_s": wall}
-        print(json.dumps(out))
+        print(_json(out))
     else:
         config, _ = params.split(sc)
         print(_summary(sc.name, args.model, config, result, wall))
@@ -139,7 +170,7 @@ def _cmd_compare(args):
             row["dt_rel"] = row["t_hours"] / ref["t_hours"] - 1.0
             row["ddrp_km"] = row["drp_km"] - ref["drp_km"]
     if args.json:
-        print(json.dumps({"scenario": sc.name, "models": rows}))
+        print(_json({"scenario": sc.name, "models": rows}))
         return 0
     print(f"{sc.name}: every model against exact (run time after compilation)")
     head = (f"{'model':9s} {'status':9s} {'duration h':>12s} {'perigee chg km':>15s} {'e':>9s} "
@@ -274,7 +305,7 @@ def _cmd_attitude(args):
         except OSError as exc:
             raise ScenarioError(f"--plot {args.plot!r}: cannot write ({exc})") from None
     if args.json:
-        print(json.dumps(run.report))
+        print(_json(run.report))
     else:
         print(_attitude_summary(run.report))
         if args.plot is not None:
@@ -305,8 +336,12 @@ def _study_report(kind, sc, args, df, wall):
            "members_per_s": len(df) / wall if wall > 0 else None, "out": args.out}
     if kind == "montecarlo":
         rep["seed"] = args.seed
+    if rep.get("n_outside_validity"):
+        print(f"satdrag: warning: model {args.model} used outside its validity for "
+              f"{rep['n_outside_validity']} of {rep['n_ok']} ok members (column in_validity)",
+              file=sys.stderr)
     if args.json:
-        print(json.dumps(rep))
+        print(_json(rep))
         return
     print(f"{sc.name}: {kind} of {rep['n']} members, model {args.model}: {rep['n_ok']} ok "
           f"({', '.join(f'{k} {v}' for k, v in rep['status_counts'].items())})")
@@ -415,7 +450,7 @@ def _cmd_fit(args):
         except OSError as exc:
             raise ScenarioError(f"--plot {args.plot!r}: cannot write ({exc})") from None
     if args.json:
-        print(json.dumps(res.to_dict()))
+        print(_json(res.to_dict()))
     else:
         print(_fit_summary(res))
         if args.plot is not None:
@@ -448,6 +483,10 @@ def _add_study_options(p, models):
 
 
 def build_parser():
+    """The ``satdrag`` argument parser: one sub-command per line of the module docstring.
+
+    Its ``error`` prints one line and exits with status 2.
+    """
     from .models import MODELS
 
     parser = _Parser(prog="satdrag", description="Satellite orbit evolution under aerodynamic forces.")
@@ -508,6 +547,17 @@ def build_parser():
 
 
 def main(argv=None) -> int:
+    """Run the ``satdrag`` command.
+
+    Args:
+        argv: the arguments (default ``sys.argv[1:]``).
+
+    Returns:
+        The exit status: 0 on success, 1 when ``run`` ends step_limit or invalid, ``attitude``
+        not ok or ``fit`` not converged, 2 (:data:`EXIT_USAGE`) for bad input (a
+        :class:`~satdrag_jax.scenario.ScenarioError`, printed as one line ``satdrag: error:
+        ...``), 130 when interrupted. A usage error exits with status 2 from the parser.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     from .scenario import ScenarioError
@@ -515,7 +565,7 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except ScenarioError as exc:
-        print(f"satdrag: error: {exc}", file=sys.stderr)
+        print(f"satdrag: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("satdrag: interrupted", file=sys.stderr)

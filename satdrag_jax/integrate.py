@@ -409,7 +409,7 @@ def solve_adaptive(
 # -- Gauss-Legendre collocation with Picard iteration ---------------------------------------
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _gauss_collocation(n: int):
     """Nodes, weights and integration matrices of ``n``-point Gauss-Legendre collocation.
 

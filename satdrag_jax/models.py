@@ -148,6 +148,10 @@ def _result(prm: Params, status, revolutions, tau, e, p, sigma, inc, node, omega
     r1 = prm.r1_km
     rp_km = p / (1.0 + e) * r1
     rp0_km = prm.p0 / (1.0 + prm.e0) * r1
+    # Every model: an end state that is not finite, or a negative time, is invalid whatever
+    # the model's own status says (e.g. the closed forms at eps = 0 give t = inf).
+    sane = jnp.isfinite(tau) & (tau >= 0.0) & jnp.isfinite(e) & jnp.isfinite(p) & jnp.isfinite(r1)
+    status = jnp.where(sane, status, _prop.INVALID)
     ok = status != _prop.INVALID
 
     def masked(x):

@@ -118,7 +118,11 @@ class Observations(NamedTuple):
         Needs ``e``, ``hp_km`` and either ``epoch`` (ISO 8601 strings or ``datetime64``) or
         ``t_days``; ``a_km`` and ``ha_km`` are derived where missing, and ``t_days`` is
         recomputed from ``epoch`` where both are given. Sorts and removes duplicate epochs
-        as the readers do.
+        as the readers do. Units as in :class:`Observations` (``t_days`` days, ``*_km`` km).
+
+        Raises:
+            ObservationError: a missing column, columns of different lengths, an unreadable
+                epoch or a value out of range.
         """
         source = str(data.get("source", "dict"))
         missing = [k for k in ("e", "hp_km") if k not in data]
@@ -206,6 +210,7 @@ def read_tle(path: str | Path, *, checksum: str = "error") -> Observations:
 
     Raises:
         ObservationError: the file is missing or malformed; the message names the line.
+        ValueError: for a ``checksum`` other than ``"error"`` or ``"warn"``.
     """
     if checksum not in ("error", "warn"):
         raise ValueError(f"checksum = {checksum!r}: must be 'error' or 'warn'")
@@ -324,6 +329,10 @@ def _check_tle_line(path: Path, n: int, s: str, number: int, checksum: str) -> N
         raise ObservationError(
             f"{where} is {what}: {len(s)} characters, a TLE line has {TLE_LINE_LENGTH}"
         )
+    for c, ch in enumerate(s):
+        if not (ch.isascii() and ch.isprintable()):  # sgp4 would choke on a NUL
+            raise ObservationError(f"{where}: column {c + 1} holds {ch!r}, not a printable "
+                                   "ASCII character")
     for c in _TLE_BLANKS[number]:
         if s[c] != " ":
             raise ObservationError(f"{where}: column {c + 1} must be blank, got {s[c]!r}")
@@ -391,6 +400,12 @@ def read_csv(path: str | Path) -> Observations:
       :data:`CSV_CONSISTENCY_KM`, and are kept as given.
 
     Blank lines and lines starting with ``#`` are skipped.
+
+    Args:
+        path: the CSV file.
+
+    Returns:
+        The rows as :class:`Observations` (sorted, duplicate epochs removed: see there).
 
     Raises:
         ObservationError: the file is missing or malformed; the message names the line.
@@ -466,8 +481,12 @@ def read_csv(path: str | Path) -> Observations:
 def write_csv(obs: Observations, path: str | Path) -> None:
     """Write observations as a CSV that :func:`read_csv` reads back to the same values.
 
-    Columns ``epoch`` (omitted when there are no absolute epochs), ``t_days``, ``e``,
-    ``a_km``, ``hp_km``, ``ha_km``; floats at full precision (``repr``).
+    Columns ``epoch`` (ISO 8601 UTC; omitted when there are no absolute epochs), ``t_days``
+    (days), ``e``, ``a_km``, ``hp_km``, ``ha_km`` (km); floats at full precision (``repr``).
+
+    Args:
+        obs: the observations.
+        path: the CSV file to write (overwritten).
     """
     cols = ["t_days", "e", "a_km", "hp_km", "ha_km"]
     with_epoch = obs.has_epochs
@@ -530,6 +549,12 @@ def _to_us(value: Any, where: str) -> np.datetime64:
 def load_observations(path: str | Path) -> Observations:
     """Read a TLE file (``.tle``, ``.txt``) or a CSV file (``.csv``), by its extension.
 
+    Args:
+        path: the file; :func:`read_tle` or :func:`read_csv` reads it.
+
+    Returns:
+        :class:`Observations` (``t_days`` in days, ``a_km``, ``hp_km``, ``ha_km`` in km).
+
     Raises:
         ObservationError: a missing file, an unknown extension, or a malformed file.
     """
@@ -579,18 +604,26 @@ def _assemble(
             raise ObservationError(
                 f"{locate(i)}: hp_km = {float(hp_km[i])!r} is below the centre of the Earth"
             )
-        derived_a = (R_E_KM + hp_km) / (1.0 - e)
+        with np.errstate(over="ignore"):  # an overflow is refused below
+            derived_a = (R_E_KM + hp_km) / (1.0 - e)
         if a_km is None:
             a_km = derived_a
         else:
             _check_consistent("a_km", a_km, derived_a, locate)
     else:
         hp_km = a_km * (1.0 - e) - R_E_KM
-    derived_ha = a_km * (1.0 + e) - R_E_KM
+    with np.errstate(over="ignore", invalid="ignore"):
+        derived_ha = a_km * (1.0 + e) - R_E_KM
     if ha_km is None:
         ha_km = derived_ha
     else:
         _check_consistent("ha_km", ha_km, derived_ha, locate)
+    for name, values in (("a_km", a_km), ("hp_km", hp_km), ("ha_km", ha_km)):
+        for i in np.flatnonzero(~np.isfinite(values)):  # overflow of (R_E + hp) / (1 - e)
+            raise ObservationError(
+                f"{locate(i)}: {name} = {float(values[i])!r} (from e = {float(e[i])!r} and the "
+                "given sizes) is not finite"
+            )
     if epoch is not None:
         key = epoch.astype("datetime64[us]").astype(np.int64)
     else:
@@ -602,7 +635,10 @@ def _assemble(
         epoch = epoch.astype("datetime64[us]")[keep]
         t_days = (epoch - epoch[0]).astype(np.int64) / _US_PER_DAY
     else:
-        t_days = t_days[keep] - t_days[keep][0]
+        with np.errstate(over="ignore"):
+            t_days = t_days[keep] - t_days[keep][0]
+        if not np.all(np.isfinite(t_days)):
+            raise ObservationError(f"{source}: t_days spans more than a float64 holds")
         epoch = np.full(keep.shape, np.datetime64("NaT"), dtype="datetime64[us]")
     return Observations(
         epoch=epoch,

@@ -31,7 +31,11 @@ from .dynamics.averaged import arc_half_width
 from .dynamics.exact import DELTA, INC, NODE, TAU, Forces, K, P, Q
 from .integrate import (
     Segment,
-    adaptive_segment, collocation_crossed, collocation_solve, rk4_segment, rk4_step,
+    adaptive_segment,
+    collocation_crossed,
+    collocation_solve,
+    rk4_segment,
+    rk4_step,
 )
 from .params import Config, Params
 

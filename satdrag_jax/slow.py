@@ -133,6 +133,9 @@ def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
     g = _events(z, prm, config.max_revolutions)
     which = jnp.argmin(g)
     bad = ~jnp.all(jnp.isfinite(z)) | (exact.eccentricity(z) >= 1.0) | (z[P] <= 0.0)
+    # Rates that are not finite at the start (an overflowing density or coefficient) leave the
+    # solver no step to take: that is an invalid input, not a step limit.
+    bad = bad | ~jnp.all(jnp.isfinite(vector_field(0.0, z0, None)))
     status = jnp.where(
         ~prm.valid | bad, INVALID,
         jnp.where(sol.hit, jnp.where(which == 2, REENTERED, jnp.where(which == 3, STEP_LIMIT, STOPPED)),

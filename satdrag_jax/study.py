@@ -49,6 +49,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import glob
 import hashlib
 import json
 import math
@@ -264,6 +265,9 @@ def draw(dist: Dist, key: str, seed: int, members: np.ndarray) -> np.ndarray:
         key: the scenario key (``"atmosphere.H_km"``).
         seed: a non-negative integer.
         members: member indices (integers in ``[0, 2**32)``).
+
+    Returns:
+        The drawn values, float64, one per member, in the unit of ``key``.
     """
     import jax
 
@@ -470,7 +474,11 @@ def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
 
 
 def write_table(df, out) -> None:
-    """Write a study's table to ``out`` (``.csv``, ``.parquet`` or ``.nc``), atomically."""
+    """Write a study's table to ``out`` (``.csv``, ``.parquet`` or ``.nc``), atomically.
+
+    Raises:
+        ScenarioError: as :func:`check_out_path` (extension, folder, missing writer package).
+    """
     path = check_out_path(out)
     ext = path.suffix.lower()
 
@@ -493,7 +501,11 @@ def write_table(df, out) -> None:
 
 
 def read_table(path):
-    """Read back a table written by :func:`write_table` as a DataFrame."""
+    """Read back a table written by :func:`write_table` as a DataFrame.
+
+    Raises:
+        ScenarioError: for an extension other than ``.csv``, ``.parquet``, ``.nc``.
+    """
     import pandas as pd
 
     path = Path(path)
@@ -559,6 +571,11 @@ class _Sidecar:
         for stale in self.dir.glob(".*.tmp-*"):  # left by a kill during a write
             with contextlib.suppress(OSError):
                 stale.unlink()
+        # ... and beside the output: a kill while the final file was being written.
+        out_name = self.dir.name[: -len(".chunks")]
+        for stale in self.dir.parent.glob(f".{glob.escape(out_name)}.tmp-*"):
+            with contextlib.suppress(OSError):
+                stale.unlink()
         text = json.dumps(manifest, indent=1, sort_keys=True)
         path = self.dir / _MANIFEST
 
@@ -589,6 +606,13 @@ class _Sidecar:
         _atomic_write(self.chunk(c), write)
 
     def remove(self) -> None:
+        """Delete the folder, its manifest last: a kill part-way leaves a folder that resumes
+        (recomputing the chunks already deleted) rather than chunks without a manifest."""
+        for chunk in self.dir.glob("chunk-*.npz"):
+            with contextlib.suppress(OSError):
+                chunk.unlink()
+        with contextlib.suppress(OSError):
+            (self.dir / _MANIFEST).unlink()
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
@@ -808,8 +832,10 @@ def sweep(scenario: Scenario | str, grid: Mapping[str, Any], model: str = DEFAUL
         devices: the devices to shard each chunk over (default ``jax.local_devices()``).
 
     Returns:
-        A :class:`pandas.DataFrame`: the grid keys, then the ``RESULT_FIELDS`` (``status`` as
-        text). ``df.attrs`` records the model, devices, processes and ``wall_s``.
+        A :class:`pandas.DataFrame`: the grid keys (in their own units), then the
+        ``RESULT_FIELDS`` (``status`` as text; hours, km and deg as their names say, see
+        :class:`~satdrag_jax.models.Result`). ``df.attrs`` records the kind, scenario, model,
+        devices, processes and ``wall_s``.
 
     Several processes (hosts): in each of them, before the study,
     ``jax.distributed.initialize(coordinator_address="HOST0:PORT", num_processes=N,
@@ -819,6 +845,8 @@ def sweep(scenario: Scenario | str, grid: Mapping[str, Any], model: str = DEFAUL
 
     Raises:
         ScenarioError: bad input (one-line message), or a resume whose inputs differ.
+        RuntimeError: if float64 is not enabled (``jax_enable_x64``), as for
+            :func:`satdrag_jax.models.run`.
     """
     return _study(scenario, _grid_members(grid), model, out, chunk_size, resume, progress,
                   devices)
@@ -848,6 +876,11 @@ def monte_carlo(scenario: Scenario | str, dists: Mapping[str, Any], n: int, seed
     Returns:
         A :class:`pandas.DataFrame`: the drawn keys (named as given), then the
         ``RESULT_FIELDS`` (``status`` as text).
+
+    Raises:
+        ScenarioError: bad input (an unknown or non-numeric key, a malformed distribution,
+            ``n`` or ``seed`` out of range; one-line message), or a resume whose inputs differ.
+        RuntimeError: if float64 is not enabled.
     """
     return _study(scenario, _mc_members(dists, n, seed), model, out, chunk_size, resume,
                   progress, devices)
@@ -857,10 +890,15 @@ def monte_carlo(scenario: Scenario | str, dists: Mapping[str, Any], n: int, seed
 
 
 def summary(df) -> dict:
-    """``n``, ``n_ok`` (status stopped or reentered) and, for ``t_hours`` and ``drp_km``, the
-    mean, std, p5, p50 and p95 over the ok members (``None`` where there are none)."""
+    """``n``, ``n_ok`` (status stopped or reentered) and, for ``t_hours`` (hours) and ``drp_km``
+    (km), the mean, std, p5, p50 and p95 over the ok members (``None`` where there are none),
+    and ``status_counts``."""
     ok = df["status"].isin(["stopped", "reentered"]).to_numpy()
     out: dict[str, Any] = {"n": len(df), "n_ok": int(ok.sum())}
+    if "in_validity" in df.columns:
+        # Ok members the model ran outside its domain of validity (laplace, analytic at
+        # small lambda p): counted in the statistics, but worth a warning.
+        out["n_outside_validity"] = int((ok & ~df["in_validity"].to_numpy(dtype=bool)).sum())
     for col in ("t_hours", "drp_km"):
         v = df[col].to_numpy(dtype=np.float64)[ok]
         v = v[np.isfinite(v)]
@@ -875,7 +913,11 @@ def summary(df) -> dict:
 
 
 def plot_lifetimes(df, path, title: str | None = None) -> None:
-    """Draw the distribution of ``t_hours`` (days) of the ok members to a PNG (matplotlib)."""
+    """Draw the distribution of ``t_hours``, in days, of the ok members to a PNG (matplotlib).
+
+    Raises:
+        ImportError: if matplotlib is not installed (the ``plot`` extra).
+    """
     from matplotlib.figure import Figure  # not pyplot: leaves the caller's backend alone
 
     ok = df["status"].isin(["stopped", "reentered"]).to_numpy()

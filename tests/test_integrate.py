@@ -56,8 +56,11 @@ def test_event_location_converges_with_the_tolerance():
 
 # -- Gauss collocation -----------------------------------------------------------------------
 
-from satdrag_jax.integrate import (  # noqa: E402
-    collocation_dense, collocation_segment, collocation_solve, collocation_x,
+from satdrag_jax.integrate import (
+    collocation_dense,
+    collocation_segment,
+    collocation_solve,
+    collocation_x,
 )
 
 
