@@ -22,7 +22,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import satdrag_jax as sd  # noqa: E402
+import satdrag_jax as sd
 
 E0 = (0.05, 0.1, 0.2, 0.4, 0.8)
 H_KM = (10.0, 20.0, 60.0)

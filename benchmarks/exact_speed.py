@@ -23,13 +23,13 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + f" --xla_force_host_platform_device_count={_CORES}").strip()
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
+import jax
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import satdrag_jax as sd  # noqa: E402
-from satdrag_jax import models, study  # noqa: E402
+import satdrag_jax as sd
+from satdrag_jax import models, study
 
 
 def _time(fn, *args, repeats):

@@ -23,8 +23,8 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import satdrag_jax as sd  # noqa: E402
-from satdrag_jax import models  # noqa: E402
+import satdrag_jax as sd
+from satdrag_jax import models
 
 
 def _time(fn, *args, repeats):

@@ -117,17 +117,14 @@ def test_default_collocation_is_converged(paper1):
 
 
 def test_default_rk4_steps_are_converged(paper1):
-    """RK4's default steps per revolution agree with twice as many to 1e-8 in t and e, and
-    with the default collocation to the same."""
+    """RK4's default steps per revolution agree with twice as many to 1e-8 in t (and in the
+    perigee change), and with the default collocation to the same."""
     rk4 = {"solver.method": "rk4"}
     a = sd.run(sd.load_scenario("paper-1", **rk4))
     fine = sd.run(sd.load_scenario("paper-1", **rk4, **{"solver.steps_per_rev": 128}))
     assert abs(a.t_hours / fine.t_hours - 1) < 1e-8
+    assert abs(a.drp_km - fine.drp_km) < 1e-8 * abs(fine.rp_km)
     assert abs(paper1.t_hours / fine.t_hours - 1) < 1e-8
-    days = {"stop.e": 0.0, "stop.days": 30.0}
-    a = sd.run(sd.load_scenario("paper-1", **days, **rk4))
-    b = sd.run(sd.load_scenario("paper-1", **days, **rk4, **{"solver.steps_per_rev": 128}))
-    assert abs(a.e / b.e - 1) < 1e-8
 
 
 def test_adaptive_solver_agrees_with_rk4():
