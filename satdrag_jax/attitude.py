@@ -137,7 +137,8 @@ def setup(scenario: Scenario | str, **overrides) -> Setup:
 
     Raises:
         ScenarioError: when the section is missing, ``vehicle.cy``, ``vehicle.cn`` or
-            ``vehicle.control`` is set (section 4 has drag ``Cx(alpha)`` only), or
+            ``vehicle.control`` is set (section 4 has drag ``Cx(alpha)`` only), the atmosphere
+            is not the exponential one (1.3), or
             ``kappa = sqrt(eps b)`` is not in ``(0, 1)``.
     """
     sc = load_scenario(scenario, **overrides)
@@ -154,6 +155,11 @@ def setup(scenario: Scenario | str, **overrides) -> Setup:
                 f"{key} = {v[key]!r}: must be 0 (or 'none') with [attitude]; section 4 has drag "
                 "Cx(alpha) only"
             )
+    if v["atmosphere.model"] != "exponential":
+        raise ScenarioError(
+            f"atmosphere.model = {v['atmosphere.model']!r}: the motion about the centre of mass "
+            "(section 4) is built on the isothermal atmosphere (1.3); must be 'exponential'"
+        )
     config, values = params.split(sc)
     prm = _build(values, config)
     p0, e0, eps = float(prm.p0), float(prm.e0), float(prm.eps)

@@ -712,6 +712,7 @@ def fit(
 
     x = jnp.zeros(len(keys))
     iterations = 0
+    settled = True  # whether the misfit scales stopped changing (fixed sigma: nothing to settle)
     for _ in range(1 if fixed_sigma else SIGMA_PASSES):
         res = solve(x, sig)
         iterations += res.iterations
@@ -722,10 +723,12 @@ def fit(
             break
         change = np.max(np.abs(rms / sig - 1.0))
         sig = rms
-        if change < SIGMA_RTOL:
+        settled = change < SIGMA_RTOL
+        if settled:
             break
     message = res.message
-    if not fixed_sigma and np.all(np.isfinite(rms)) and change >= SIGMA_RTOL:
+    # A pass that ended early (a zero or non-finite misfit) leaves the scales as they are.
+    if not settled:
         message += f"; the misfit scales had not settled after {SIGMA_PASSES} passes"
 
     xv = np.asarray(x)

@@ -367,6 +367,15 @@ def test_scenarios_without_attitude_are_unchanged():
     assert "attitude.kappa" not in sc.values  # kappa and b are one exclusive group
 
 
+def test_attitude_needs_the_exponential_atmosphere():
+    """Section 4 is built on (1.3): another density law is a one-line error, not a crash."""
+    from satdrag_jax import attitude
+
+    with pytest.raises(sd.ScenarioError) as info:
+        attitude.setup("attitude-resonance-1", **{"atmosphere.model": "msis"})
+    assert "atmosphere.model" in str(info.value) and "exponential" in str(info.value)
+
+
 @pytest.mark.parametrize(
     "overrides, words",
     [
