@@ -201,6 +201,9 @@ def build(values: dict, config: Config) -> Params:
     valid = (
         (e0 >= 0.0) & (e0 < 1.0) & (h > 0.0) & (eps >= 0.0) & (p0 > 0.0) & (r1 > 0.0)
         & (p0 / (1.0 + e0) > r_earth) & (f["vehicle.cx"] >= 0.0) & (f["vehicle.c1"] >= 0.0)
+        # The scenario's rule stop.e <= e0, for a batch member too (the run stops when e
+        # falls to stop.e).
+        & (e_stop <= e0)
     )
     finite = jnp.all(jnp.isfinite(jnp.stack([e0, p0, h, eps, r1, f["vehicle.cx"], f["vehicle.cy"], f["vehicle.cn"]])))
     return Params(

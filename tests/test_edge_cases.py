@@ -280,13 +280,13 @@ def test_analytic_stop_at_zero_eccentricity():
     contract("analytic", r)
 
 
-@pytest.mark.xfail(strict=True, reason="bug (models.py, analytic, batches only): a member "
-                   "with stop.e > e0 gets a negative time with status 'stopped' (run_batch "
-                   "does not check stop.e <= e0; the exact model stops at t = 0)")
-def test_analytic_batch_member_with_stop_above_e0():
-    r = run_members("analytic", [{"orbit.e0": 0.05, "stop.e": 0.1}])
-    contract("analytic", r)
-    assert r["t_hours"][0] >= 0.0
+@pytest.mark.parametrize("model", ["analytic"])  # the only family that varies stop.e
+def test_batch_member_with_stop_above_e0(model):
+    """The scenario rule stop.e <= e0 holds for a batch member too: such a member is
+    'invalid' (the analytic model gave a negative time with 'stopped'), the others run."""
+    r = run_members(model, [{"orbit.e0": 0.05, "stop.e": 0.1}, {"orbit.e0": 0.05, "stop.e": 0.04}])
+    contract(model, r)
+    assert r["status_name"][0] == "invalid" and r["status_name"][1] != "invalid"
 
 
 # --- extreme values the scenario file admits ----------------------------------------------------
