@@ -58,9 +58,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+# One XLA host device per core (before JAX starts): the satdrag_jax batch is split over the
+# cores as `satdrag sweep` splits it, as heyoka's ensemble uses a thread per core.
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_"
+                               f"device_count={os.cpu_count() or 1}").strip()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # Compile times are part of the comparison: never read compiled code from a persistent cache.
@@ -108,7 +114,7 @@ SCIPY_MIN_RTOL = 1e-13  # solve_ivp raises anything below 100 * machine epsilon 
 SATDRAG_SWEEPS = {
     "rk4": ("solver.steps_per_rev", [8, 12, 16, 20, 24, 28, 32, 40, 48, 64, 96, 128]),
     "adaptive": ("solver.rtol", [1e-6, 1e-7, 3e-8, 1e-8, 3e-9, 1e-9, 3e-10, 1e-10, 1e-11, 1e-12]),
-    "collocation": ("solver.collocation_nodes", [4, 6, 8, 10, 12, 16, 24, 32]),
+    "collocation": ("solver.collocation_nodes", [4, 6, 8, 10, 12, 14, 16, 24, 32]),
 }
 SATDRAG_SWEEPS_QUICK = {
     "rk4": ("solver.steps_per_rev", [16, 32, 64]),
@@ -394,15 +400,28 @@ def satdrag_scenario(prob: Problem, overrides: dict):
 
 def satdrag_batch_e(config, values, H, repeats=0, check=True):
     """e at the stop for a batch (jitted as in exact_speed.py): compile s, run s, cpu ratio, e."""
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    from satdrag_jax import study
+
     fixed = {k: v for k, v in values.items() if k != "atmosphere.H_km"}
-    fn = models._jitted_batch(config, "exact", ("atmosphere.H_km",))
-    varying = {"atmosphere.H_km": np.asarray(H)}
+    # Split over the host devices (one per core), padded to a multiple of their number. The
+    # adaptive method (diffrax's event root finder) fails under shard_map: one device.
+    devices = tuple(jax.devices()) if config.method != "adaptive" else tuple(jax.devices()[:1])
+    n = len(H)
+    padded = -(-n // len(devices)) * len(devices)
+    mesh, fn = study._sharded(config, "exact", ("atmosphere.H_km",), devices)
+    varying = {"atmosphere.H_km": jax.device_put(np.pad(np.asarray(H, float), (0, padded - n), mode="edge"),
+                                                 NamedSharding(mesh, P("member")))}
+    fixed = jax.device_put(fixed, NamedSharding(mesh, P()))
     t0 = time.perf_counter()
     compiled = fn.lower(fixed, varying).compile()
     compile_s = time.perf_counter() - t0
 
     def run():
-        return jax.block_until_ready(compiled(fixed, varying))
+        out = jax.block_until_ready(compiled(fixed, varying))
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], out)
 
     run_s, ratio, out = timed(run, max(1, repeats))
     e = np.asarray(out.e)

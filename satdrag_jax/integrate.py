@@ -1,11 +1,14 @@
-"""Integrators: fixed-step RK4 on ``lax.scan``, an adaptive solver, and exact stop events.
+"""Integrators: fixed-step RK4 on ``lax.scan``, an adaptive solver, Gauss collocation by
+Picard iteration, and exact stop events.
 
 Nothing here knows about satellites. A right-hand side is ``f(x, y, args) -> dy/dx`` on a 1-D
 state array ``y``; an event is ``g(y) -> scalar``, positive while the integration may go on,
 crossing to ``<= 0`` where it must stop. The stop is located inside the step where it happens
 (re-stepped from the step start by the fixed-step scheme, read from the dense output by the
 adaptive one, so the endpoint has the integrator's own accuracy), and the endpoint is
-differentiated by the implicit-function theorem.
+differentiated by the implicit-function theorem. Gauss collocation (:func:`collocation_solve`)
+only reports whether an event has crossed at its nodes (:func:`collocation_crossed`); its
+caller locates the stop with RK4.
 """
 
 from __future__ import annotations
@@ -416,10 +419,7 @@ def _gauss_collocation(n: int):
     On ``s in [-1, 1]``: nodes ``s_j`` and weights ``w_j``; ``S[j, k]`` integrates the
     ``k``-th Lagrange basis polynomial from ``-1`` to ``s_j`` (through the Legendre expansion
     of the interpolant, exact by discrete orthogonality on the nodes, and
-    ``int_{-1}^s P_m = (P_{m+1} - P_{m-1}) / (2m + 1)``); ``cheb[m, k]`` is the coefficient of
-    ``T_m(s) = cos(m phi)`` (``s = cos phi``) in that integral, for the dense output: one
-    vectorised cosine instead of a recurrence (which, unrolled, took seconds to compile), and
-    smooth in ``phi`` up to the segment's ends.
+    ``int_{-1}^s P_m = (P_{m+1} - P_{m-1}) / (2m + 1)``).
     """
     s, w = np.polynomial.legendre.leggauss(n)
     m = np.arange(n)
@@ -427,24 +427,17 @@ def _gauss_collocation(n: int):
     to_legendre = (vander * w[:, None]).T * ((2 * m + 1) / 2.0)[:, None]  # (coef, node)
     anti = np.polynomial.legendre.legint(to_legendre, lbnd=-1.0, axis=0)  # (n + 1, node)
     S = np.polynomial.legendre.legval(s, anti).T  # (node, node)
-    # Chebyshev coefficients of the antiderivatives (the Legendre series summed by Clenshaw's
-    # recurrence in Chebyshev arithmetic: no power basis).
-    cheb = np.zeros((n + 1, n))
-    for k in range(n):
-        coef = np.polynomial.Legendre(anti[:, k]).convert(kind=np.polynomial.Chebyshev).coef
-        cheb[: len(coef), k] = coef
-    return s, w, S, cheb
+    return s, w, S
 
 
 class Collocation(NamedTuple):
-    """A converged collocation solve over ``[x0, x1]`` (see :func:`collocation_solve`).
+    """A collocation solve over ``[x0, x1]`` (see :func:`collocation_solve`).
 
     Attributes:
         x0, x1: the segment.
         y0: initial state.
         nodes: abscissae of the Gauss nodes, ``(n,)``.
         ys: states at the nodes, ``(d, n)`` (component-major: see :func:`collocation_solve`).
-        slopes: ``f`` at the nodes from the last iterate, ``(d, n)``.
         y1: state at ``x1``.
         residual: estimated error left in the node states, relative to each component's
             increment over the segment: ``r^2 / r_prev`` from the changes ``r`` and
@@ -457,7 +450,6 @@ class Collocation(NamedTuple):
     y0: jnp.ndarray
     nodes: jnp.ndarray
     ys: jnp.ndarray
-    slopes: jnp.ndarray
     y1: jnp.ndarray
     residual: jnp.ndarray
 
@@ -484,7 +476,7 @@ def collocation_solve(f: Callable, x0, x1, y0, args, n: int, iterations, guess=N
             (e.g. those of a similar segment: a revolution's drag arc is nearly the last
             one's, which saves a sweep); ``None`` starts from ``Y = y0``.
     """
-    s, w, S, _ = _gauss_collocation(n)
+    s, w, S = _gauss_collocation(n)
     x0, x1 = jnp.asarray(x0, float), jnp.asarray(x1, float)
     half = 0.5 * (x1 - x0)
     xs = x0 + half * (jnp.asarray(s) + 1.0)
@@ -513,58 +505,10 @@ def collocation_solve(f: Callable, x0, x1, y0, args, n: int, iterations, guess=N
     r_prev = jnp.max(jnp.abs(Y_eval - Y_before) / scale)
     est = jnp.where(r > 0.0, r * r / jnp.where(r_prev > 0.0, r_prev, 0.0), 0.0)
     residual = lax.stop_gradient(jnp.where(jnp.isfinite(est), est, jnp.inf))
-    return Collocation(x0, x1, y0, xs, ys, F, y1, residual)
-
-
-def collocation_dense(c: Collocation, phi):
-    """The state at ``x = (x0 + x1)/2 - cos(phi) (x1 - x0)/2`` (``phi`` from 0 at ``x0`` to
-    ``pi`` at ``x1``): ``y0`` plus the integral of the interpolant of the node slopes, a
-    polynomial of degree ``n`` equal to the node states at the nodes and to ``y1`` at ``x1``."""
-    n = c.nodes.shape[0]
-    _, _, _, cheb = _gauss_collocation(n)
-    half = 0.5 * (c.x1 - c.x0)
-    k = jnp.arange(n + 1)
-    basis = jnp.where(k % 2 == 0, 1.0, -1.0) * jnp.cos(k * phi)  # T_k(-cos phi)
-    return c.y0 + half * (c.slopes @ (basis @ jnp.asarray(cheb)))
-
-
-def collocation_x(c: Collocation, phi):
-    """The abscissa of :func:`collocation_dense`'s ``phi``."""
-    return c.x0 + 0.5 * (c.x1 - c.x0) * (1.0 - jnp.cos(phi))
-
-
-def collocation_segment(f: Callable, x0, x1, y0, args, n: int, iterations: int,
-                        event: Callable) -> Segment:
-    """:func:`collocation_solve` over ``[x0, x1]``, stopping where ``event`` crosses zero.
-
-    The event is checked at the nodes and at ``x1``; where it has crossed, the first crossing
-    is bracketed between consecutive nodes and located on the dense output
-    (:func:`collocation_dense`, no further evaluation of ``f``) by :func:`locate_event`.
-    """
-    return collocation_stop(collocation_solve(f, x0, x1, y0, args, n, iterations), event)
+    return Collocation(x0, x1, y0, xs, ys, y1, residual)
 
 
 def collocation_crossed(c: Collocation, event: Callable):
     """Whether ``event <= 0`` at the start, any node or the end of a collocation solve."""
     g = jax.vmap(event, in_axes=1)(jnp.concatenate([c.y0[:, None], c.ys, c.y1[:, None]], axis=1))
     return jnp.any(g <= 0.0)
-
-
-def collocation_stop(c: Collocation, event: Callable) -> Segment:
-    """The :class:`Segment` of a collocation solve cut at the first zero of ``event``."""
-    n = c.nodes.shape[0]
-    s_nodes = _gauss_collocation(n)[0]
-    # Bracket and locate in the angle phi of collocation_dense: nodes at arccos(-s_j).
-    phis = jnp.asarray(np.concatenate([[0.0], np.arccos(-s_nodes), [np.pi]]))
-    states = jnp.concatenate([c.y0[:, None], c.ys, c.y1[:, None]], axis=1)
-    g = jax.vmap(event, in_axes=1)(states)
-    started = g[0] <= 0.0
-    below = g[1:] <= 0.0
-    crossed = jnp.any(below)
-    j = jnp.argmax(below)  # first point past the crossing; the bracket is [phis[j], phis[j + 1]]
-    pa, pb = phis[j], phis[j + 1]
-    t, y = locate_event(lambda _, t: collocation_dense(c, pa + t), event, None, pb - pa)
-    x_stop = collocation_x(c, pa + t)
-    x_end = jnp.where(started, c.x0, jnp.where(crossed, x_stop, c.x1))
-    y_end = jnp.where(started, c.y0, jnp.where(crossed, y, c.y1))
-    return Segment(x_end, y_end, crossed | started)

@@ -56,33 +56,22 @@ def test_event_location_converges_with_the_tolerance():
 
 # -- Gauss collocation -----------------------------------------------------------------------
 
-from satdrag_jax.integrate import (
-    collocation_dense,
-    collocation_segment,
-    collocation_solve,
-    collocation_x,
-)
+from satdrag_jax.integrate import collocation_crossed, collocation_solve
 
 
-def test_collocation_is_spectral_and_its_dense_output_interpolates():
-    """y'' = -y over [0, 1]: the n-node end value converges faster than any power (errors fall
-    by orders of magnitude per node); the dense output equals the node states at the nodes
-    and y1 at the end, and has degree-n accuracy between them."""
+def test_collocation_is_spectral():
+    """y'' = -y over [0, 1]: Gauss collocation has order 2n at the end, so the n-node end
+    value gains orders of magnitude per node (2 nodes ~ h^4 scale, 8 nodes at round-off), and
+    the node states are those of the exact solution to the interpolant's accuracy."""
     y0 = jnp.asarray([1.0, 0.0])
     errs = []
     for n in (2, 4, 6, 8):
         c = collocation_solve(_rotation, 0.0, 1.0, y0, None, n, 60)
         errs.append(np.max(np.abs(np.asarray(c.y1) - [np.cos(1.0), -np.sin(1.0)])))
-        nodes = np.arccos(-np.polynomial.legendre.leggauss(n)[0])
-        for j in range(n):
-            np.testing.assert_allclose(collocation_dense(c, nodes[j]), c.ys[:, j], atol=1e-14)
-        np.testing.assert_allclose(collocation_dense(c, np.pi), c.y1, atol=1e-14)
-        np.testing.assert_allclose(collocation_dense(c, 0.0), y0, atol=1e-15)
-    # Gauss collocation has order 2n at the end: 2 nodes ~ h^4 / 4! scale, 8 nodes at round-off.
     assert errs[0] > 1e-4 and errs[1] < 1e-7 and errs[2] < 1e-11 and errs[3] < 1e-14, errs
     c = collocation_solve(_rotation, 0.0, 1.0, y0, None, 12, 60)
-    x = float(collocation_x(c, 1.1))
-    np.testing.assert_allclose(collocation_dense(c, 1.1), [np.cos(x), -np.sin(x)], atol=1e-14)
+    x = np.asarray(c.nodes)
+    np.testing.assert_allclose(c.ys, np.stack([np.cos(x), -np.sin(x)]), atol=1e-14)
 
 
 def test_collocation_residual_estimates_the_error_left():
@@ -96,13 +85,15 @@ def test_collocation_residual_estimates_the_error_left():
         assert 0.1 < float(c.residual) / err < 10.0, (sweeps, float(c.residual), err)
 
 
-def test_collocation_event_time_and_derivative():
-    """y' = -a y from 1 until y = 1/2, located on the dense output: the stop is ln 2 / a and
-    its implicit-function derivative -ln 2 / a^2."""
-    def stop(a):
-        return collocation_segment(lambda x, y, a: -a * y, 0.0, 1.0, jnp.asarray([1.0]), a, 10, 30,
-                                   lambda y: y[0] - 0.5).x
-
-    a = jnp.asarray(1.7)
-    assert float(jax.jit(stop)(a)) == pytest.approx(np.log(2.0) / 1.7, rel=1e-10)
-    assert float(jax.jacfwd(stop)(a)) == pytest.approx(-np.log(2.0) / 1.7 ** 2, rel=1e-9)
+def test_collocation_warm_start_and_crossing():
+    """A first iterate from a similar segment (the increments of a = 0.31 for a = 0.3) leaves
+    a smaller error after the same sweeps than a cold start; crossings are seen at the nodes."""
+    f = lambda x, y, a: -a * y
+    y0 = jnp.asarray([1.0])
+    exact = collocation_solve(f, 0.0, 1.0, y0, 0.3, 8, 80)
+    guess = collocation_solve(f, 0.0, 1.0, y0, 0.31, 8, 80).ys - y0[:, None]
+    cold = collocation_solve(f, 0.0, 1.0, y0, 0.3, 8, 2)
+    warm = collocation_solve(f, 0.0, 1.0, y0, 0.3, 8, 2, guess)
+    assert float(jnp.max(jnp.abs(warm.ys - exact.ys))) < 0.1 * float(jnp.max(jnp.abs(cold.ys - exact.ys)))
+    assert bool(collocation_crossed(exact, lambda y: y[0] - 0.8))  # e^-0.3 = 0.74 at the end
+    assert not bool(collocation_crossed(exact, lambda y: y[0] - 0.7))
