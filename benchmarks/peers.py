@@ -407,14 +407,18 @@ def satdrag_batch_e(config, values, H, repeats=0, check=True):
 
     fixed = {k: v for k, v in values.items() if k != "atmosphere.H_km"}
     # Split over the host devices (one per core), padded to a multiple of their number. The
-    # adaptive method (diffrax's event root finder) fails under shard_map: one device.
-    devices = tuple(jax.devices()) if config.method != "adaptive" else tuple(jax.devices()[:1])
+    # adaptive method (diffrax's event root finder) fails under shard_map: plain vmap.
     n = len(H)
-    padded = -(-n // len(devices)) * len(devices)
-    mesh, fn = study._sharded(config, "exact", ("atmosphere.H_km",), devices)
-    varying = {"atmosphere.H_km": jax.device_put(np.pad(np.asarray(H, float), (0, padded - n), mode="edge"),
-                                                 NamedSharding(mesh, P("member")))}
-    fixed = jax.device_put(fixed, NamedSharding(mesh, P()))
+    if config.method == "adaptive":
+        fn = models._jitted_batch(config, "exact", ("atmosphere.H_km",))
+        varying = {"atmosphere.H_km": np.asarray(H, float)}
+    else:
+        devices = tuple(jax.devices())
+        padded = -(-n // len(devices)) * len(devices)
+        mesh, fn = study._sharded(config, "exact", ("atmosphere.H_km",), devices)
+        varying = {"atmosphere.H_km": jax.device_put(
+            np.pad(np.asarray(H, float), (0, padded - n), mode="edge"), NamedSharding(mesh, P("member")))}
+        fixed = jax.device_put(fixed, NamedSharding(mesh, P()))
     t0 = time.perf_counter()
     compiled = fn.lower(fixed, varying).compile()
     compile_s = time.perf_counter() - t0
