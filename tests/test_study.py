@@ -132,7 +132,8 @@ def test_sweep_columns_rows_order_and_batched_equals_looped():
     before = fn._cache_size()
     study.sweep("paper-1", {k: np.asarray(v) * 1.01 for k, v in GRID.items()}, model=MODEL,
                 chunk_size=3, progress=False)
-    assert fn._cache_size() == before == 1
+    # Other tests in the session may have compiled this function for other chunk shapes.
+    assert before >= 1 and fn._cache_size() == before
 
 
 def test_bad_members_are_invalid_and_spoil_nothing():
