@@ -30,20 +30,10 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_enable_compilation_cache", False)  # compile times: no persistent cache
 
+from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
+
 import satdrag_jax as sd
 from satdrag_jax import models
-
-
-def machine():
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {model} ({platform.machine()}, {platform.system()})"
 
 
 def measure(fn, x, repeats):

@@ -72,6 +72,8 @@ jax.config.update("jax_enable_x64", True)
 # Compile times are part of the comparison: never read compiled code from a persistent cache.
 jax.config.update("jax_enable_compilation_cache", False)
 
+from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
+
 import satdrag_jax as sd
 from satdrag_jax import models, params
 from satdrag_jax import propagate as _prop
@@ -810,18 +812,6 @@ def bench_scipy(prob: Problem, tols, repeats: int, sample) -> Entry:
 
 
 # -- the report -----------------------------------------------------------------------------------
-
-
-def machine():
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {model} ({platform.machine()}, {platform.system()})"
 
 
 def versions():
