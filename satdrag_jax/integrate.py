@@ -206,16 +206,43 @@ _DP5_E = (  # b - b_hat: the local error estimate
 )
 
 
+def _dp5_matrix():
+    """The Dormand-Prince coefficients ``a`` as a full 7 x 7 lower-triangular matrix."""
+    a = np.zeros((7, 7))
+    for i, row in enumerate(_DP5_A):
+        a[i, : len(row)] = row
+    return a
+
+
+_DP5_A_FULL = _dp5_matrix()
+
+
 def _dopri5_stages(f: Callable, x, y, h, args, k1=None):
-    """The seven Dormand-Prince stages ``k_i`` of a step (the last at the new solution)."""
-    ks = [f(x, y, args) if k1 is None else k1]
-    for c, row in zip(_DP5_C[1:], _DP5_A[1:]):
-        yi = y
-        for a, k in zip(row, ks):
-            if a != 0.0:
-                yi = yi + (h * a) * k
-        ks.append(f(x + c * h, yi, args))
-    return ks
+    """The seven Dormand-Prince stages ``k_i`` of a step (the last at the new solution).
+
+    Returns an array of shape ``(7,) + y.shape``. The stages are a ``fori_loop`` over one
+    traced copy of ``f``: unrolled, the six calls put six copies of the right-hand side (and
+    of its derivative) into the compiled program, and compilation time grew with them.
+    """
+    k1 = f(x, y, args) if k1 is None else k1
+    dtype = jnp.result_type(y, k1, h)
+    ks = jnp.zeros((7,) + jnp.shape(y), dtype).at[0].set(k1)
+    a, c = jnp.asarray(_DP5_A_FULL, dtype), jnp.asarray(_DP5_C, dtype)
+
+    def stage(i, ks):
+        yi = y + h * jnp.tensordot(a[i], ks, axes=1)
+        return ks.at[i].set(f(x + c[i] * h, yi, args))
+
+    return lax.fori_loop(1, 7, stage, ks)
+
+
+def _dopri5_step(f: Callable, x, y, h, args, k1=None):
+    """:func:`dopri5_step` that also returns the stages (for the dense output)."""
+    ks = _dopri5_stages(f, x, y, h, args, k1)
+    # The seventh stage is evaluated at the fifth-order solution itself (b = a[6]).
+    y_new = y + h * jnp.tensordot(jnp.asarray(_DP5_B, ks.dtype), ks, axes=1)
+    err = h * jnp.tensordot(jnp.asarray(_DP5_E, ks.dtype), ks, axes=1)
+    return y_new, err, ks
 
 
 def dopri5_step(f: Callable, x, y, h, args, k1=None):
@@ -223,10 +250,7 @@ def dopri5_step(f: Callable, x, y, h, args, k1=None):
 
     ``k1 = f(x, y)`` may be passed in (first same as last: the previous step's last stage).
     """
-    ks = _dopri5_stages(f, x, y, h, args, k1)
-    # The seventh stage is evaluated at the fifth-order solution itself (b = a[6]).
-    y_new = y + h * sum(b * k for b, k in zip(_DP5_B, ks) if b != 0.0)
-    err = h * sum(e * k for e, k in zip(_DP5_E, ks) if e != 0.0)
+    y_new, err, ks = _dopri5_step(f, x, y, h, args, k1)
     return y_new, err, ks[-1]
 
 
@@ -246,11 +270,13 @@ _DP5_DENSE = (
 
 def dopri5_dense(y, h, ks, s):
     """The state at ``s`` (``0 <= s <= h``) into a step of length ``h`` from ``y`` with stages
-    ``ks``, by the dense output :data:`_DP5_DENSE`: no evaluation of the right-hand side."""
+    ``ks`` (shape ``(7,) + y.shape``), by the dense output :data:`_DP5_DENSE`: no evaluation of
+    the right-hand side."""
+    ks = jnp.asarray(ks)
     theta = s / jnp.where(h != 0.0, h, 1.0)
-    powers = (theta, theta * theta, theta ** 3, theta ** 4)
-    return y + h * sum(sum(c * t for c, t in zip(row, powers)) * k
-                       for row, k in zip(_DP5_DENSE, ks) if any(row))
+    powers = jnp.stack([theta, theta * theta, theta ** 3, theta ** 4])
+    coef = jnp.asarray(_DP5_DENSE, ks.dtype) @ powers
+    return y + h * jnp.tensordot(coef, ks, axes=1)
 
 
 class AdaptiveSolution(NamedTuple):
@@ -324,7 +350,7 @@ def solve_adaptive(
     class C(NamedTuple):
         x: jnp.ndarray
         y: jnp.ndarray
-        k: jnp.ndarray  # f(x, y)
+        ks: jnp.ndarray  # stages of the last accepted step (ks[-1] = f(x, y))
         h: jnp.ndarray
         x_prev: jnp.ndarray
         y_prev: jnp.ndarray
@@ -347,14 +373,16 @@ def solve_adaptive(
     x0 = jnp.asarray(x0, x_dtype)
     start_hit = event_min(y0) <= 0.0
     h0 = jnp.minimum(h0, max_step)
-    init = C(x0, y0, f(x0, y0, args), jnp.asarray(h0, x_dtype), x0, y0, jnp.asarray(h0, x_dtype), jnp.array(0),
+    k0 = f(x0, y0, args)
+    ks0 = jnp.zeros((7,) + jnp.shape(k0), k0.dtype).at[-1].set(k0)
+    init = C(x0, y0, ks0, jnp.asarray(h0, x_dtype), x0, y0, jnp.asarray(h0, x_dtype), jnp.array(0),
              jnp.array(0), start_hit, start_hit, jnp.array(False), j0, out0)
 
     def body(c: C) -> C:
         target = jnp.minimum(x1, sample_pts[c.j])
         h_try = jnp.minimum(c.h, target - c.x)
         clamped = h_try < c.h
-        y_new, err, k_new = dopri5_step(f, c.x, c.y, h_try, args, c.k)
+        y_new, err, ks_new = _dopri5_step(f, c.x, c.y, h_try, args, c.ks[-1])
         scale = atol + rtol * jnp.maximum(jnp.abs(c.y), jnp.abs(y_new))
         ratio = err / scale if error_weights is None else err / scale * error_weights
         norm = jnp.sqrt(jnp.mean(ratio ** 2))
@@ -376,7 +404,7 @@ def solve_adaptive(
         bad = ~finite & (h_try * 0.2 <= 1e-14 * jnp.maximum(jnp.abs(c.x), 1.0))
         return C(
             x=jnp.where(accept, x_new, c.x), y=jnp.where(accept, y_new, c.y),
-            k=jnp.where(accept, k_new, c.k), h=h_next,
+            ks=jnp.where(accept, ks_new, c.ks), h=h_next,
             x_prev=jnp.where(accept, c.x, c.x_prev), y_prev=jnp.where(accept, c.y, c.y_prev),
             h_prev=jnp.where(accept, h_try, c.h_prev), n=n, accepted=c.accepted + accept,
             hit=hit, done=hit | ended | bad | (n >= max_steps), bad=bad,
@@ -392,11 +420,11 @@ def solve_adaptive(
         crossed = g1 <= 0.0
         frac = jnp.where(crossed, g0 / jnp.where(crossed, g0 - g1, 1.0), jnp.inf)
         j = jnp.argmin(frac)
-        # On the step's fourth-order dense output: its stages once, then no evaluation of f.
-        # Re-stepping from the step start cost a whole step per iteration and a copy of f per
-        # call site: 5x the run time and the compile time of the averaged model's batch.
-        ks = _dopri5_stages(f, c.x_prev, c.y_prev, c.h_prev, args)
-        s, y = locate_event(lambda yy, s: dopri5_dense(yy, c.h_prev, ks, s),
+        # On the crossing step's fourth-order dense output, from the stages the loop kept: no
+        # evaluation of f. Re-stepping from the step start cost a whole step per iteration and
+        # a copy of f per call site: 5x the run time and the compile time of the averaged
+        # model's batch.
+        s, y = locate_event(lambda yy, s: dopri5_dense(yy, c.h_prev, c.ks, s),
                             lambda yy: events(yy)[j], c.y_prev, c.h_prev,
                             iterations=refine_iterations)
         return c.x_prev + s, y
