@@ -39,13 +39,29 @@ class Segment(NamedTuple):
     hit: jnp.ndarray
 
 
+_RK4_C = (0.0, 0.5, 0.5, 1.0)  # stage abscissae; each stage's increment is c_i h k_{i-1}
+_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+
 def rk4_step(f: Callable, x, y, h, args):
-    """One classical fourth-order Runge-Kutta step of size ``h`` from ``(x, y)``."""
-    k1 = f(x, y, args)
-    k2 = f(x + 0.5 * h, y + (0.5 * h) * k1, args)
-    k3 = f(x + 0.5 * h, y + (0.5 * h) * k2, args)
-    k4 = f(x + h, y + h * k3, args)
-    return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    """One classical fourth-order Runge-Kutta step of size ``h`` from ``(x, y)``.
+
+    The four stages are a ``fori_loop`` over one traced copy of ``f``: unrolled, each call
+    site put another copy of the right-hand side (and of its derivative) into the compiled
+    program.
+    """
+    y = jnp.asarray(y)
+    dtype = jnp.result_type(y, h)
+    c, b = jnp.asarray(_RK4_C, dtype), jnp.asarray(_RK4_B, dtype)
+
+    def stage(i, carry):
+        k, acc = carry
+        k = f(x + c[i] * h, y + (c[i] * h) * k, args)
+        return k, acc + b[i] * k
+
+    zero = jnp.zeros(y.shape, dtype)
+    _, acc = lax.fori_loop(0, 4, stage, (zero, zero))
+    return y + h * acc
 
 
 def locate_event(step: Callable, g: Callable, y0, h, iterations: int = _REFINE_ITERATIONS):
@@ -63,7 +79,7 @@ def locate_event(step: Callable, g: Callable, y0, h, iterations: int = _REFINE_I
     def gs(s):
         return g(step(y0, s))
 
-    g0 = gs(jnp.zeros_like(h))
+    g0 = g(y0)  # step(y0, 0) is y0: no evaluation of the step
     g1 = gs(h)
 
     def body(_, c):
