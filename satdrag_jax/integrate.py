@@ -306,6 +306,8 @@ class AdaptiveSolution(NamedTuple):
             non-finite state).
         steps: accepted steps.
         samples: states at the requested sample points (NaN past the end), or ``None``.
+        failed: whether it gave up because the step size fell below round-off of ``x``
+            (the solution changes faster than ``x`` resolves, or stays non-finite).
     """
 
     x: jnp.ndarray
@@ -314,6 +316,7 @@ class AdaptiveSolution(NamedTuple):
     finished: jnp.ndarray
     steps: jnp.ndarray
     samples: jnp.ndarray | None
+    failed: jnp.ndarray  # the step size fell below round-off (or the state stayed non-finite)
 
 
 def solve_adaptive(
@@ -416,8 +419,11 @@ def solve_adaptive(
             out = jnp.where(landed, out.at[jnp.minimum(c.j, n_samples - 1)].set(y_new), out)
         n = c.n + 1
         ended = accept & ~hit & (x_new >= x1)
-        # A non-finite trial step is retried smaller; a state that stays non-finite ends the run.
-        bad = ~finite & (h_try * 0.2 <= 1e-14 * jnp.maximum(jnp.abs(c.x), 1.0))
+        # A rejected step (too large an error, or non-finite) is retried smaller; one that
+        # would shrink below round-off of x ends the run: the solution changes faster than x
+        # can resolve (rates that are finite but absurd, e.g. eps = 1e300), or stays
+        # non-finite. Before, such a run spent its step budget at h -> 0 and said step limit.
+        bad = ~accept & (h_try * 0.2 <= 1e-14 * jnp.maximum(jnp.abs(c.x), 1.0))
         return C(
             x=jnp.where(accept, x_new, c.x), y=jnp.where(accept, y_new, c.y),
             ks=jnp.where(accept, ks_new, c.ks), h=h_next,
@@ -450,7 +456,8 @@ def solve_adaptive(
 
     x_end, y_end = lax.cond(c.hit & ~start_hit, refine, keep, None)
     finished = (c.hit | (c.x >= x1)) & ~c.bad
-    return AdaptiveSolution(x_end, y_end, c.hit, finished, c.accepted, c.out if n_samples else None)
+    return AdaptiveSolution(x_end, y_end, c.hit, finished, c.accepted,
+                            c.out if n_samples else None, c.bad)
 
 
 # -- Gauss-Legendre collocation with Picard iteration ---------------------------------------

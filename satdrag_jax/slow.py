@@ -136,6 +136,9 @@ def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
     # Rates that are not finite at the start (an overflowing density or coefficient) leave the
     # solver no step to take: that is an invalid input, not a step limit.
     bad = bad | ~jnp.all(jnp.isfinite(vector_field(0.0, z0, None)))
+    # Rates so large that the step size collapses below round-off (eps = 1e300, ...): the
+    # same, an input no solver can follow.
+    bad = bad | sol.failed
     status = jnp.where(
         ~prm.valid | bad, INVALID,
         jnp.where(sol.hit, jnp.where(which == 2, REENTERED, jnp.where(which == 3, STEP_LIMIT, STOPPED)),

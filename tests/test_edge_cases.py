@@ -119,10 +119,9 @@ def test_circular_and_nearly_circular_starts(model):
         np.testing.assert_allclose(dp_ex, dp_av, rtol=2e-3)
 
 
-@pytest.mark.xfail(strict=True, reason="bug (laplace / slow.py): for 0 < e0 <= 1e-12 the "
-                   "asymptotic rates are not finite and the run ends 'step_limit' at t = 0, "
-                   "with no step taken (e0 = 0 and e0 >= 1e-9 run)")
 def test_laplace_tiny_nonzero_eccentricity_runs_or_says_invalid():
+    """For 0 < e0 <= 1e-12 the asymptotic rates blow up; the run says so ('invalid'), where
+    it used to spend its step budget at h -> 0 and end 'step_limit' at t = 0."""
     r = group("laplace", "circular")
     for j, m in enumerate(GROUPS["circular"]):
         if m["orbit.e0"] in (1e-15, 1e-12):
@@ -312,22 +311,11 @@ EXTREMES = {  # key: values inside the schema's ranges
 SLOW_ONLY = {"stop.days": [1e6, 1e300]}
 
 # Where the contract fails today (strict xfails; the reason names the bug).
-_NONFINITE = ("bug (slow.py): non-finite rates (overflowing density or coefficients) end "
-              "the averaged models 'step_limit' at t = 0 instead of 'invalid'")
 KNOWN = {
     ("exact", "orbit.hp0_km", 1e-9): (
         "bug (propagate.py): from a perigee 1e-9 km above the surface (at perigee) the re-entry "
         "is reported 0.0078 h later with the perigee 11 m below the surface, not located; from "
         "1 m above it is located, at 0.0034 h"),
-    ("averaged", "vehicle.eps", 1e300): _NONFINITE,
-    ("laplace", "vehicle.eps", 1e300): _NONFINITE,
-    ("averaged", "vehicle.cx", 1e300): _NONFINITE,
-    ("laplace", "vehicle.cx", 1e300): _NONFINITE,
-    ("averaged", "vehicle.cy", -1e300): _NONFINITE,
-    ("laplace", "vehicle.cy", -1e300): _NONFINITE,
-    ("averaged", "vehicle.cy", 1e300): _NONFINITE,
-    ("laplace", "vehicle.cy", 1e300): _NONFINITE,
-    ("laplace", "orbit.e0", 1e-12): _NONFINITE,
 }
 
 
