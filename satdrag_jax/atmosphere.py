@@ -10,14 +10,23 @@ nondimensional radius ``r`` (units of ``r1``):
   under the float64 round-off of the perigee pulse it would be added to.
 - ``atm.scale_height(r)``: the local scale height ``-1 / (d ln rho / dr)`` over ``r1``.
 
+Time: ``atm.at(tau)`` is the law at the nondimensional time ``tau`` (the state's ``tau``
+entry, from the start of the run), a law with the three methods above. Every model asks for
+the density through it, so a law may change over a run. The static laws return themselves (no
+cost, nothing traced); :class:`ActivityLogSpline` (NRLMSIS driven by the solar-flux history)
+returns the :class:`TabulatedLogSpline` of that moment. A later law (a fitted density factor
+in time) plugs in the same way.
+
 The jittable laws do not validate their parameters (the scenario file and
 :func:`log_spline_table` do): a non-positive ``h`` or a table whose density does not fall
 with height gives meaningless or non-finite values, not an error.
 
 The laws: :class:`Exponential` (isothermal, eq. (1.3)), :class:`PiecewiseExponential` (a
-standard table, ``ln rho`` piecewise linear) and :class:`TabulatedLogSpline` (``ln rho`` a
+standard table, ``ln rho`` piecewise linear), :class:`TabulatedLogSpline` (``ln rho`` a
 cubic spline, here the global-mean NRLMSIS 2.1 profile of :func:`msis_table`, tabulated once
-per solar and geomagnetic activity with the optional package ``pymsis``).
+per solar and geomagnetic activity with the optional package ``pymsis``) and
+:class:`ActivityLogSpline` (that profile tabulated over the 81-day mean solar flux too, and
+driven by its history, :func:`flux_history`).
 """
 
 from __future__ import annotations
@@ -51,6 +60,10 @@ class Exponential(NamedTuple):
     def scale_height(self, r):
         """Local scale height over ``r1`` at radius ``r`` (constant here)."""
         return self.h + 0.0 * r
+
+    def at(self, tau):
+        """The law at time ``tau``: itself (a static atmosphere)."""
+        return self
 
 
 # A standard piecewise-exponential atmosphere: base altitude (km), density (kg/m^3) and scale
@@ -145,6 +158,10 @@ class PiecewiseExponential(NamedTuple):
         j = jnp.clip(jnp.searchsorted(self.r_nodes, r, side="right") - 1, 0, self.r_nodes.shape[0] - 2)
         dr = self.r_nodes[j + 1] - self.r_nodes[j]
         return -dr / (self.ln_rho_nodes[j + 1] - self.ln_rho_nodes[j])
+
+    def at(self, tau):
+        """The law at time ``tau``: itself (a static atmosphere)."""
+        return self
 
 
 class TabulatedLogSpline(NamedTuple):
@@ -242,6 +259,10 @@ class TabulatedLogSpline(NamedTuple):
     def scale_height(self, r):
         """Local scale height over ``r1``: ``-1 / (d ln rho / dr)``, continuous in ``r``."""
         return -1.0 / self.log_density_slope(r)
+
+    def at(self, tau):
+        """The law at time ``tau``: itself (a static atmosphere)."""
+        return self
 
 
 class LogDensityTable(NamedTuple):
@@ -518,3 +539,234 @@ def space_weather_activity(date: str) -> dict[str, float | None]:
     today, before = row(day), row(day - datetime.timedelta(days=1))
     return {"f107": num(before["f107_obs"]), "f107a": num(today["f107_obs_center81"]),
             "ap": num(today["ap_avg"])}
+
+
+# --- NRLMSIS driven by the solar-flux history ----------------------------------------------
+
+#: Nodes of the activity grid per doubling of the 81-day mean flux F10.7a: the grid is
+#: uniform in ``ln F10.7a``, on the lattice ``MSIS_FLUX_REFERENCE * 2**(k / 4)`` (so tables are
+#: shared between runs). Convergence study (clamped cubic spline in ``ln F`` at every altitude
+#: node, against the same global mean at F = 62.5-247.5 sfu by 5 sfu, 16 latitudes, max relative
+#: error of rho): 4 per doubling 1.1e-4 below 400 km, 7.9e-4 at 400-2000 km; 6 per doubling
+#: 4.3e-5 and 3.5e-4; 8 per doubling 1.5e-5 and 1.0e-4 (uniform in F10.7a itself, 11 sfu apart,
+#: 1.4e-4 overall, mostly at low flux: ln rho is far more curved in F there than in ln F). 4 is
+#: far inside the +-20-30 % by which the global mean misses any one perigee pass, and each
+#: node costs a pymsis table (about 2.7 s).
+MSIS_FLUX_NODES_PER_DOUBLING = 4
+MSIS_FLUX_REFERENCE = 100.0
+
+
+def msis_flux_nodes(f_min: float, f_max: float) -> tuple[float, ...]:
+    """The lattice fluxes (sfu) whose span covers ``[f_min, f_max]``, at least 4 of them."""
+    import math
+
+    du = math.log(2.0) / MSIS_FLUX_NODES_PER_DOUBLING
+    lo = math.floor(math.log(f_min / MSIS_FLUX_REFERENCE) / du + 1e-9)
+    hi = math.ceil(math.log(f_max / MSIS_FLUX_REFERENCE) / du - 1e-9)
+    while hi - lo < 3:  # the clamped spline's end slopes need four nodes
+        lo, hi = lo - 1, hi + (hi - lo < 2)
+    return tuple(float(MSIS_FLUX_REFERENCE * 2.0 ** (k / MSIS_FLUX_NODES_PER_DOUBLING))
+                 for k in range(lo, hi + 1))
+
+
+class ActivityTable(NamedTuple):
+    """The global-mean profile tabulated in altitude and in ``u = ln F10.7a`` (NumPy, read-only).
+
+    Attributes:
+        alt_km: node altitudes above ``R_E``, km, ``(n,)`` (:func:`msis_node_altitudes`).
+        flux: node fluxes F10.7a, sfu, ``(m,)``, uniform in ``ln``.
+        ln_rho: ``ln rho`` (kg/m^3) at each flux and altitude, ``(m, n)``.
+        slope_per_km: ``d ln rho / dh`` per km, ``(m, n)`` (the clamped spline in altitude).
+        ln_rho_du, slope_du: their derivatives in ``u = ln F10.7a``, ``(m, n)`` (the clamped
+            spline in ``u`` at each altitude node).
+    """
+
+    alt_km: object
+    flux: object
+    ln_rho: object
+    slope_per_km: object
+    ln_rho_du: object
+    slope_du: object
+
+
+@functools.lru_cache(maxsize=8)
+def msis_activity_table(flux: tuple[float, ...], ap: float) -> ActivityTable:
+    """:func:`msis_table` at each flux of ``flux`` (F10.7 = F10.7a, Ap fixed, annual mean).
+
+    Args:
+        flux: node fluxes, sfu, uniform in ``ln`` (:func:`msis_flux_nodes`), at least 4.
+        ap: the daily Ap of every profile.
+
+    Returns:
+        An :class:`ActivityTable`.
+
+    Raises:
+        ImportError: if the optional package ``pymsis`` is not installed.
+        ValueError: fewer than 4 fluxes, fluxes not uniform in ``ln``, or a profile that does
+            not decrease with height.
+    """
+    import numpy as np
+
+    f = np.asarray(flux, dtype=np.float64)
+    u = np.log(f)
+    if f.size < 4 or np.any(np.diff(u) <= 0.0) or np.ptp(np.diff(u)) > 1e-9 * np.diff(u)[0]:
+        raise ValueError(f"activity table: fluxes {flux!r} must be 4 or more, uniform in ln F")
+    tables = [msis_table(x, x, float(ap), None) for x in f]
+    ln_rho = np.stack([t.ln_rho for t in tables])
+    slope = np.stack([t.slope_per_km for t in tables])
+    ln_rho_du = np.stack([spline_slopes(u, col) for col in ln_rho.T], axis=1)
+    slope_du = np.stack([spline_slopes(u, col) for col in slope.T], axis=1)
+    out = ActivityTable(tables[0].alt_km, f, ln_rho, slope, ln_rho_du, slope_du)
+    for arr in out[1:]:
+        arr.setflags(write=False)
+    return out
+
+
+def _hermite_weights(t, h):
+    """Cubic Hermite basis ``(h00, h10 h, h01, h11 h)`` at ``t`` in ``[0, 1]``, spacing ``h``."""
+    t2 = t * t
+    t3 = t2 * t
+    return 2.0 * t3 - 3.0 * t2 + 1.0, (t3 - 2.0 * t2 + t) * h, 3.0 * t2 - 2.0 * t3, (t3 - t2) * h
+
+
+class ActivityLogSpline(NamedTuple):
+    """NRLMSIS driven by the solar flux: ``ln rho`` a spline in ``r`` and in ``ln F10.7a``.
+
+    At time ``tau`` the 81-day mean flux ``F(tau)`` is read from a daily history (linear in
+    time between day centres); each node's ``ln rho`` and ``d ln rho / dr`` are then cubic
+    Hermite interpolants in ``u = ln F`` of the tabulated ones, and :meth:`at` returns the
+    :class:`TabulatedLogSpline` through them. So at a tabulated flux the law is that flux's
+    static profile exactly; between fluxes it is smooth in ``r``, ``F`` and ``tau``. A flux
+    outside the grid is clamped to its ends (the grid covers the history it is built for).
+    Densities are over ``rho(r1)`` at the start (``tau = 0``), radii over ``r1``.
+
+    ``flux_exponent`` ``beta`` multiplies the density at every height by ``(F(tau) /
+    F(0))**beta``: a correction to NRLMSIS's response to the flux (0: NRLMSIS's own), which a
+    fit can adjust (it is 1 at the start, so ``rho1`` does not depend on it).
+
+    Attributes:
+        r_nodes: node radii over ``r1``, ``(n,)``.
+        ln_rho: ``ln(rho / rho1)`` at the grid fluxes, ``(m, n)``.
+        slope: ``d ln rho / dr`` (``r`` in units of ``r1``), ``(m, n)``.
+        ln_rho_du, slope_du: their derivatives in ``u = ln F10.7a``, ``(m, n)``.
+        u0: ``ln`` of the first grid flux (sfu). du: the grid's spacing in ``u``.
+        flux_nodes: F10.7a (sfu) at the day centres ``t0 + j dt``, ``(k,)``.
+        t0: time (tau) of the first day centre. dt: one day in tau.
+        flux_exponent: ``beta`` above, nondimensional.
+        u_start: ``ln F(0)`` (sfu), where the correction is 1.
+    """
+
+    r_nodes: jnp.ndarray
+    ln_rho: jnp.ndarray
+    slope: jnp.ndarray
+    ln_rho_du: jnp.ndarray
+    slope_du: jnp.ndarray
+    u0: jnp.ndarray
+    du: jnp.ndarray
+    flux_nodes: jnp.ndarray
+    t0: jnp.ndarray
+    dt: jnp.ndarray
+    flux_exponent: jnp.ndarray = 0.0
+    u_start: jnp.ndarray = 0.0
+
+    @classmethod
+    def from_table(cls, table: ActivityTable, flux_days, r1_km, start_days=0.0,
+                   flux_exponent=0.0):
+        """The law for a daily flux history, normalised at ``r1`` at the start.
+
+        Traceable in ``r1_km``, ``start_days`` and ``flux_exponent``.
+
+        Args:
+            table: the :class:`ActivityTable` (its fluxes must cover the history's).
+            flux_days: F10.7a, sfu, of consecutive days, ``(k,)``, ``k >= 2``; day ``j``'s value
+                holds at its centre, ``j + 0.5`` days after 00:00 UT of day 0.
+            r1_km: the drag radius, km.
+            start_days: the run starts this many days after 00:00 UT of day 0.
+            flux_exponent: ``beta``, the correction ``(F / F(0))**beta`` to the density.
+
+        Returns:
+            ``(law, ln_rho1)``: the law, and ``ln`` of ``rho(r1)`` (kg/m^3) at the start.
+        """
+        from .constants import HOURS_PER_DAY, R_E_KM, hours_to_tau
+
+        day = hours_to_tau(HOURS_PER_DAY, r1_km)
+        u = jnp.log(jnp.asarray(table.flux))
+        law = cls(
+            r_nodes=(R_E_KM + jnp.asarray(table.alt_km)) / r1_km,
+            ln_rho=jnp.asarray(table.ln_rho),
+            slope=jnp.asarray(table.slope_per_km) * r1_km,
+            ln_rho_du=jnp.asarray(table.ln_rho_du),
+            slope_du=jnp.asarray(table.slope_du) * r1_km,
+            u0=u[0], du=u[1] - u[0],
+            flux_nodes=jnp.asarray(flux_days, dtype=jnp.float64),
+            t0=(0.5 - start_days) * day, dt=day,
+            flux_exponent=jnp.asarray(flux_exponent, dtype=jnp.float64),
+        )
+        law = law._replace(u_start=jnp.log(law.flux(0.0)))
+        # A constant shift of every node value commutes with the interpolation in u (the
+        # Hermite basis sums to one, the u-slopes of a constant vanish): normalise once.
+        ln_rho1 = law.at(0.0).ln_density(1.0)
+        return law._replace(ln_rho=law.ln_rho - ln_rho1), ln_rho1
+
+    def flux(self, tau):
+        """F10.7a (sfu) at time ``tau``: linear between day centres, held beyond the ends."""
+        x = (tau - self.t0) / self.dt
+        n = self.flux_nodes.shape[0]
+        j = jnp.clip(jnp.floor(x), 0, n - 2).astype(jnp.int32)
+        w = jnp.clip(x - j, 0.0, 1.0)
+        return self.flux_nodes[j] + w * (self.flux_nodes[j + 1] - self.flux_nodes[j])
+
+    def at(self, tau):
+        """The :class:`TabulatedLogSpline` at time ``tau`` (flux :meth:`flux`)."""
+        u = jnp.log(self.flux(tau))
+        s = (u - self.u0) / self.du
+        m = self.ln_rho.shape[0]
+        i = jnp.clip(jnp.floor(s), 0, m - 2).astype(jnp.int32)
+        a, b, c, d = _hermite_weights(jnp.clip(s - i, 0.0, 1.0), self.du)
+
+        def interp(v, v_du):
+            return a * v[i] + b * v_du[i] + c * v[i + 1] + d * v_du[i + 1]
+
+        correction = self.flux_exponent * (u - self.u_start)  # ln (F / F(0))^beta
+        return TabulatedLogSpline(self.r_nodes, interp(self.ln_rho, self.ln_rho_du) + correction,
+                                  interp(self.slope, self.slope_du))
+
+
+@functools.lru_cache(maxsize=8)
+def flux_history(date: str):
+    """Daily 81-day mean F10.7 (sfu) from ``date`` to the end of the packaged space-weather file.
+
+    The file's ``f107_obs_center81`` (observed to 2023-05-15, then the forecast made then:
+    daily, later monthly) at each day from ``date`` on, read at the day's centre; the
+    monthly rows (dated the first of their month) are interpolated linearly in time between
+    them, and the last row's value holds to the end of its month.
+
+    Args:
+        date: ISO date ``YYYY-MM-DD``, day 0 of the history.
+
+    Returns:
+        A read-only NumPy array, one value per day from ``date``.
+
+    Raises:
+        ValueError: for a malformed date, or one outside the file.
+    """
+    import datetime
+
+    import numpy as np
+
+    dates, rows = _space_weather()
+    day0 = datetime.date.fromisoformat(date)
+    first = datetime.date.fromisoformat(dates[0])
+    last = datetime.date.fromisoformat(dates[-1])
+    end = datetime.date(last.year + (last.month == 12), last.month % 12 + 1, 1)
+    if not first <= day0 < end:
+        raise ValueError(f"no space weather on {date}; the file covers {dates[0]} to "
+                         f"{(end - datetime.timedelta(days=1)).isoformat()}")
+    known = [(datetime.date.fromisoformat(d).toordinal(), float(r["f107_obs_center81"]))
+             for d, r in zip(dates, rows) if r["f107_obs_center81"].strip()]
+    t = np.array([k[0] for k in known] + [end.toordinal() - 1], dtype=np.float64)
+    f = np.array([k[1] for k in known] + [known[-1][1]])
+    days = np.arange(day0.toordinal(), end.toordinal(), dtype=np.float64)
+    out = np.interp(days, t, f)
+    out.setflags(write=False)
+    return out

@@ -37,12 +37,14 @@ __all__ = [
     "DecayFit",
     "FitResult",
     "LogTransform",
+    "TimingResiduals",
     "fit",
     "fit_scenario",
     "least_squares",
     "plot_fit",
     "propagate_covariance",
     "start_estimate",
+    "timing_residuals",
 ]
 
 #: Minimisers offered by :func:`least_squares`.
@@ -608,8 +610,9 @@ def fit(
     where the misfit is systematic (a real satellite) they understate the real uncertainty.
 
     Re-entry: the fitted model is started again from the last observation (its ``e`` and
-    perigee height, the fitted parameters, the same ``r1``) and run until the perigee falls to
-    ``reentry_altitude_km``; the date's uncertainty is the parameter covariance carried
+    perigee height, the fitted parameters, the same ``r1``; a flux history read from the last
+    observation on: observed to 2023-05-15, then the forecast made then) and run until the
+    perigee falls to ``reentry_altitude_km``; the date's uncertainty is the parameter covariance carried
     through by the delta method (central differences of the compiled model).
 
     Args:
@@ -751,6 +754,9 @@ def fit(
     fit_hp = obs.hp_km + misfit[1]
     pred_values = dict(values, **{"orbit.e0": float(obs.e[-1]),
                                   "orbit.hp0_km": float(obs.hp_km[-1])})
+    if "atmosphere.date_offset_days" in values:  # the activity history at the last observation
+        pred_values["atmosphere.date_offset_days"] = (values["atmosphere.date_offset_days"]
+                                                      + float(obs.t_days[-1]))
 
     def t_reentry(xx):
         t, status, _, _ = _call(model_fn, pred_values, keys, _to_value(xx, value0, is_log), grid_h)
@@ -807,12 +813,101 @@ def fit(
     )
 
 
+class TimingResiduals(NamedTuple):
+    """How far in time a fitted decay runs from the observed one (:func:`timing_residuals`).
+
+    Attributes:
+        days: per observation, the time at which the fitted model's ``e`` falls to the
+            observed ``e``, minus the observation's time, days (positive: the model is late);
+            NaN where the model never takes that ``e`` (it stops first).
+        rms_days: their root mean square with the fit's epoch weights (``"span"``: each
+            observation weighted by the time it stands for, so the rms approximates the time
+            average over the observed span), days; NaN if any is NaN.
+        rms_equal_days: the same with equal weights (here dominated by any dense arc), days.
+        max_abs_days: the largest ``|days|``.
+        weights: the epoch weights used for ``rms_days`` (mean 1).
+    """
+
+    days: np.ndarray
+    rms_days: float
+    rms_equal_days: float
+    max_abs_days: float
+    weights: np.ndarray
+
+
+def timing_residuals(scenario: Any, observations: Any, model: str = "averaged", *,
+                     points: int | None = None, epoch_weights: str = "span") -> TimingResiduals:
+    """The timing residuals of a decay: model time at each observed ``e`` minus its time.
+
+    A misfit in ``e`` at a fixed time depends on how fast ``e`` falls there; the misfit in
+    time at a fixed ``e`` does not: it says how many days early or late the fitted model
+    passes each observed state. The eccentricity is used because it falls monotonically
+    under drag alone and is what the decay is made of (the perigee height also moves with the
+    luni-solar and zonal perturbations the model leaves out).
+
+    The model (``scenario``, started at the first observation and run to its stop: for a
+    fit, ``DecayFit.scenario``) is sampled at ``points`` times evenly spaced over its whole run
+    (by default ``max(CURVE_POINTS, n_obs)``, so a fit's compiled curve function serves), plus
+    the end, and the time at which ``e`` falls to each observed value is read by linear
+    interpolation in ``e`` (``e`` falls monotonically in a ballistic decay). On Kosmos 482
+    (230 points over the 29-year run) the interpolation moves the rms by at most 0.13 day
+    and each residual by at most 0.5 day against 2000 points (measured, msis fits).
+
+    Args:
+        scenario: a :class:`~satdrag_jax.scenario.Scenario` (or name, path) whose initial
+            orbit is the first observation's (see :func:`fit_scenario`).
+        observations: the :class:`~satdrag_jax.observations.Observations`.
+        model: ``"averaged"``, ``"laplace"`` or ``"exact"``.
+        points: samples of the model's run.
+        epoch_weights: weights of ``rms_days``, ``"span"`` or ``"equal"`` (see :func:`fit`).
+
+    Returns:
+        :class:`TimingResiduals` (days).
+
+    Raises:
+        ScenarioError: a scenario that does not load, a model without a time history, or bad
+            ``epoch_weights``.
+    """
+    from . import models
+    from .params import split
+    from .scenario import ScenarioError, load_scenario
+
+    obs = observations
+    sc = load_scenario(scenario)
+    if model not in ("averaged", "laplace", "exact"):
+        raise ScenarioError(f"model = {model!r}: timing residuals need a time history; use "
+                            "'averaged', 'laplace' or 'exact'")
+    if epoch_weights not in EPOCH_WEIGHTS:
+        raise ScenarioError(
+            f"epoch_weights = {epoch_weights!r}: must be one of " + ", ".join(EPOCH_WEIGHTS))
+    models._check_model(model, sc)
+    config, values = split(sc)
+    model_fn = _curve_fn(config, model)
+    n = int(points) if points is not None else max(CURVE_POINTS, obs.t_days.shape[0])
+    t_end, _, _, _ = _call(model_fn, values, (), [], np.linspace(0.0, 1.0, n))
+    grid_h = np.linspace(0.0, t_end * (1.0 - 1e-9), n)
+    _, _, e, _ = _call(model_fn, values, (), [], grid_h)
+    t = np.append(grid_h, t_end) / 24.0
+    ok = np.isfinite(e)
+    t, e = t[ok], e[ok]
+    # e falls with time: interpolate t against e (increasing when reversed).
+    model_t = np.interp(obs.e, e[::-1], t[::-1], left=np.nan, right=np.nan)
+    days = model_t - obs.t_days
+    w = _epoch_weights(obs.t_days, epoch_weights)
+    with np.errstate(invalid="ignore"):
+        rms = float(np.sqrt(np.sum(w * days**2) / np.sum(w)))
+        rms_equal = float(np.sqrt(np.mean(days**2)))
+    return TimingResiduals(days, rms, rms_equal, float(np.max(np.abs(days))), w)
+
+
 def fit_scenario(obs: Any, scenario: Any = None,
                  reentry_altitude_km: float = REENTRY_ALTITUDE_KM) -> Any:
     """The scenario a fit integrates: the initial orbit from the first observation.
 
     ``orbit.e0`` and ``orbit.hp0_km`` come from the first observation; every stop is replaced
-    by ``stop.perigee_altitude_km = reentry_altitude_km``. With ``scenario=None``: ``r1`` at
+    by ``stop.perigee_altitude_km = reentry_altitude_km``. With the msis flux history
+    (``atmosphere.activity = "history"``) the history starts at the first observation's
+    epoch: ``atmosphere.date`` its day, ``atmosphere.date_offset_days`` the time of day. With ``scenario=None``: ``r1`` at
     the initial perigee radius, ``Cx = 1`` and the start values of :func:`start_estimate`.
 
     Args:
@@ -828,7 +923,7 @@ def fit_scenario(obs: Any, scenario: Any = None,
         ScenarioError: if the scenario does not load or the observed start is inadmissible.
     """
     from .constants import R_E_KM
-    from .scenario import _build, _nested, load_scenario
+    from .scenario import _build, _nested, history_activity, load_scenario
 
     e0, hp0 = float(obs.e[0]), float(obs.hp_km[0])
     if scenario is None:
@@ -844,7 +939,19 @@ def fit_scenario(obs: Any, scenario: Any = None,
     sc = load_scenario(scenario)
     data = _nested({k: v for k, v in sc.values.items() if k not in _STOP_KEYS})
     data["stop"] = {"perigee_altitude_km": float(reentry_altitude_km)}
-    return _build(sc.name, data, {"orbit.e0": e0, "orbit.hp0_km": hp0})
+    overrides = {"orbit.e0": e0, "orbit.hp0_km": hp0}
+    if history_activity(sc.values):
+        # The flux history starts at the first observation (relative times: where the
+        # scenario says); the offset is always set, so the prediction can move the start.
+        if obs.has_epochs:
+            day = obs.epoch[0].astype("datetime64[D]")
+            overrides["atmosphere.date"] = str(day)
+            overrides["atmosphere.date_offset_days"] = float(
+                (obs.epoch[0] - day) / np.timedelta64(86400, "s"))
+        else:
+            overrides["atmosphere.date_offset_days"] = float(
+                sc.get("atmosphere.date_offset_days", 0.0))
+    return _build(sc.name, data, overrides)
 
 
 def start_estimate(obs: Any, r1_km: float, cx: float = 1.0) -> dict:

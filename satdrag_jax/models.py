@@ -125,11 +125,11 @@ class Result(NamedTuple):
 
 def _lambda_p(y, prm: Params):
     """``lambda p = e p / h(r_pi)``: the large parameter of the Laplace asymptotics (1.13)."""
-    from .dynamics.exact import P, eccentricity
+    from .dynamics.exact import TAU, P, eccentricity
 
     e = eccentricity(y)
     rp = y[P] / (1.0 + e)
-    return e * y[P] / prm.atmosphere.scale_height(rp)
+    return e * y[P] / prm.atmosphere.at(y[TAU]).scale_height(rp)
 
 
 def _history_dict(h, r1):
@@ -255,9 +255,11 @@ def _analytic(prm: Params, config: Config) -> Result:
     e0, e = prm.e0, prm.e_stop
     rp0 = prm.p0 / (1.0 + e0)
     # The closed forms assume the isothermal atmosphere (1.3); with another density law they
-    # use its local scale height at the initial perigee (an approximation, flagged below).
-    h = prm.atmosphere.scale_height(rp0)
-    rho0 = prm.atmosphere.density(rp0)
+    # use its local scale height at the initial perigee, and a law that changes in time is
+    # taken at the start (approximations, flagged below).
+    atmosphere = prm.atmosphere.at(jnp.zeros_like(prm.p0))
+    h = atmosphere.scale_height(rp0)
+    rho0 = atmosphere.density(rp0)
     first = config.analytic_order == 1
     if config.control == "perigee-raise":
         rp = an.perigee_radius_lift(e, e0, rp0, h, prm.cx, prm.c1)

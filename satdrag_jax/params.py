@@ -9,7 +9,10 @@ be swept, traced and differentiated). :func:`build` turns those values into a
 The msis atmosphere is the one static table: its activity (F10.7, its 81-day mean, Ap, the
 day of the year) is part of the :class:`Config`, its profile is computed once per activity
 with pymsis (:func:`satdrag_jax.atmosphere.msis_table`, cached) and enters :func:`build` as
-constants, normalised at the traced ``r1``.
+constants, normalised at the traced ``r1``. With ``atmosphere.activity = "history"`` the
+config holds the history's start date and Ap instead, and the profiles at the grid fluxes
+with the daily flux history enter as constants (:func:`msis_history_atmosphere`); the start
+within the history, ``atmosphere.date_offset_days``, is traced.
 """
 
 from __future__ import annotations
@@ -18,9 +21,17 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .atmosphere import Exponential, PiecewiseExponential, TabulatedLogSpline
+from .atmosphere import ActivityLogSpline, Exponential, PiecewiseExponential, TabulatedLogSpline
 from .constants import HOURS_PER_DAY, R_E_KM, hours_to_tau
-from .scenario import MSIS_ACTIVITY_KEYS, SIZE_KEYS, Scenario, ScenarioError, msis_activity
+from .scenario import (
+    MSIS_ACTIVITY_KEYS,
+    SIZE_KEYS,
+    Scenario,
+    ScenarioError,
+    history_activity,
+    msis_activity,
+    msis_history,
+)
 
 DEG = jnp.pi / 180.0
 
@@ -52,6 +63,8 @@ class Config(NamedTuple):
     analytic_order: int = 2  # closed forms: 2 = (1.23), (1.26); 1 = El'iasberg's first order
     # atmosphere "msis": (F10.7 sfu, 81-day mean F10.7 sfu, Ap, day of year or None = annual)
     msis: tuple | None = None
+    # atmosphere "msis" with activity "history": (start date YYYY-MM-DD, Ap)
+    msis_history: tuple | None = None
 
 
 class Params(NamedTuple):
@@ -75,7 +88,7 @@ class Params(NamedTuple):
     theta0: jnp.ndarray
     i0: jnp.ndarray
     node0: jnp.ndarray
-    atmosphere: Exponential | PiecewiseExponential | TabulatedLogSpline
+    atmosphere: Exponential | PiecewiseExponential | TabulatedLogSpline | ActivityLogSpline
     eps: jnp.ndarray
     cx: jnp.ndarray
     cy: jnp.ndarray
@@ -97,6 +110,7 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
     :func:`build` converts them. The msis activity keys go into the config, not the values.
     """
     v = scenario.values
+    history = v["atmosphere.model"] == "msis" and history_activity(v)
     config = Config(
         control=v["vehicle.control"],
         atmosphere=v["atmosphere.model"],
@@ -114,7 +128,8 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
         collocation_iterations=int(v["solver.collocation_iterations"]),
         averaged_rtol=float(v["solver.averaged_rtol"]),
         analytic_order=int(v["solver.analytic_order"]),
-        msis=msis_activity(v) if v["atmosphere.model"] == "msis" else None,
+        msis=msis_activity(v) if v["atmosphere.model"] == "msis" and not history else None,
+        msis_history=msis_history(v) if history else None,
     )
     # The activity keys are static (in the config): they select a table, they are not traced.
     values = {k: float(x) for k, x in v.items()
@@ -147,6 +162,39 @@ def msis_atmosphere(config: Config, r1_km):
     return atm, ln_rho1
 
 
+def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent=0.0):
+    """The msis law driven by the flux history of ``config.msis_history``, and ``ln rho1``.
+
+    The 81-day mean flux of the space-weather file from the history's date on
+    (:func:`satdrag_jax.atmosphere.flux_history`), the profiles tabulated at the lattice
+    fluxes that cover it (:func:`~satdrag_jax.atmosphere.msis_flux_nodes`; cached), the daily
+    F10.7 taken equal to the mean and Ap fixed.
+
+    Args:
+        config: a :class:`Config` with ``msis_history = (date, ap)``.
+        r1_km: the drag radius, km (traceable).
+        start_days: the run starts this many days after 00:00 UT of the date (traceable).
+        flux_exponent: the correction ``(F / F(0))**flux_exponent`` to NRLMSIS's density
+            (traceable; 0: none).
+
+    Returns:
+        ``(ActivityLogSpline, ln_rho1)``: radii over ``r1``, densities over ``rho(r1)`` at the
+        start, and ``ln`` of that ``rho(r1)`` in kg/m^3.
+
+    Raises:
+        ScenarioError: if the optional package pymsis is not installed.
+    """
+    from .atmosphere import ActivityLogSpline, flux_history, msis_activity_table, msis_flux_nodes
+
+    date, ap = config.msis_history
+    flux = flux_history(date)
+    try:
+        table = msis_activity_table(msis_flux_nodes(float(flux.min()), float(flux.max())), ap)
+    except ImportError as exc:
+        raise ScenarioError(f"atmosphere.model = 'msis': {exc}") from None
+    return ActivityLogSpline.from_table(table, flux, r1_km, start_days, flux_exponent)
+
+
 def build(values: dict, config: Config) -> Params:
     """Nondimensional :class:`Params` from float values keyed by dotted scenario keys.
 
@@ -169,7 +217,11 @@ def build(values: dict, config: Config) -> Params:
             )
     f = {k: jnp.asarray(x, dtype=jnp.float64) for k, x in values.items()}
     r1 = f["atmosphere.r1_km"]
-    if config.atmosphere == "msis":
+    if config.msis_history is not None:
+        atmosphere, ln_rho1 = msis_history_atmosphere(
+            config, r1, f.get("atmosphere.date_offset_days", 0.0),
+            f.get("atmosphere.flux_exponent", 0.0))
+    elif config.atmosphere == "msis":
         atmosphere, ln_rho1 = msis_atmosphere(config, r1)
     elif config.atmosphere == "exponential":
         atmosphere = Exponential(h=f["atmosphere.H_km"] / r1)

@@ -32,6 +32,7 @@ class ScenarioError(ValueError):
 
 CONTROLS = ("none", "perigee-raise", "perigee-lower")
 ATMOSPHERES = ("exponential", "piecewise-exponential", "msis")
+ACTIVITIES = ("constant", "history")
 METHODS = ("rk4", "adaptive", "collocation")
 
 # Mutually exclusive groups: exactly one member of the size group; eps or its three factors.
@@ -135,7 +136,19 @@ SCHEMA: dict[str, dict[str, _Field]] = {
                      doc="msis: daily geomagnetic Ap (default 15, or from atmosphere.date)"),
         "date": _Field(str, check=_iso_date,
                        doc="msis: YYYY-MM-DD: the activity of that day from the packaged "
-                       "space-weather file (keys given explicitly win), and its season"),
+                       "space-weather file (keys given explicitly win), and its season; with "
+                       "activity 'history', the day the flux history starts"),
+        "activity": _Field(str, check=_choice(ACTIVITIES),
+                           doc="msis: 'constant' (default: one profile for the whole run) or "
+                           "'history' (the 81-day mean F10.7 of the space-weather file from "
+                           "atmosphere.date on, changing over the run; Ap fixed at "
+                           "atmosphere.ap, default 15; the annual mean season)"),
+        "date_offset_days": _Field(float, check=_range(0.0, None),
+                                   doc="msis activity 'history': the run starts this many "
+                                   "days after 00:00 UT of atmosphere.date (default 0)"),
+        "flux_exponent": _Field(float, check=_range(-10.0, 10.0),
+                                doc="msis activity 'history': the density is NRLMSIS's times "
+                                "(F10.7a / its value at the start)**flux_exponent (default 0)"),
     },
     "vehicle": {
         "eps": _Field(float, check=_NONNEG, doc="small parameter rho1*r1*S/(2m), eq. (1.4)"),
@@ -376,7 +389,8 @@ def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> 
 
     _check_groups(values)
     _check_attitude(values)
-    if values["atmosphere.model"] == "msis":
+    _check_activity(values)
+    if values["atmosphere.model"] == "msis" and not history_activity(values):
         msis_activity(values)  # the date is in the space-weather file and gives what it must
     if not isinstance(name, str) or not name or not name.isprintable():
         raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string of printable "
@@ -467,6 +481,49 @@ def _check_attitude(values: dict[str, Any]) -> None:
             f"attitude.n = {values['attitude.n']!r}, attitude.s = {values['attitude.s']!r}: "
             "must be coprime"
         )
+
+
+def history_activity(values: Mapping[str, Any]) -> bool:
+    """Whether the scenario's msis activity follows the flux history (``atmosphere.activity``)."""
+    return values.get("atmosphere.activity", "constant") == "history"
+
+
+def _check_activity(values: Mapping[str, Any]) -> None:
+    """``atmosphere.activity`` and ``date_offset_days``: msis only; a history needs a date."""
+    activity = values.get("atmosphere.activity")
+    if activity is not None and values["atmosphere.model"] != "msis":
+        raise ScenarioError(f"atmosphere.activity = {activity!r}: needs atmosphere.model = "
+                            f"'msis' (it is {values['atmosphere.model']!r})")
+    if not history_activity(values):
+        for key in ("atmosphere.date_offset_days", "atmosphere.flux_exponent"):
+            if key in values:
+                raise ScenarioError(f"{key}: only with atmosphere.activity = 'history'")
+        return
+    date = values.get("atmosphere.date")
+    if date is None:
+        raise ScenarioError("atmosphere.activity = 'history': give atmosphere.date, the day "
+                            "the flux history starts")
+    for key in ("atmosphere.f107", "atmosphere.f107a"):
+        if key in values:
+            raise ScenarioError(f"{key} = {values[key]!r}: with atmosphere.activity = 'history' "
+                                "the flux comes from the space-weather file; leave it out")
+    from .atmosphere import flux_history
+
+    try:
+        flux_history(date)
+    except ValueError as exc:
+        raise ScenarioError(f"atmosphere.date = {date!r}: {exc}") from None
+
+
+def msis_history(values: Mapping[str, Any]) -> tuple[str, float]:
+    """The static part of a flux-history msis scenario: ``(atmosphere.date, Ap)``.
+
+    Ap is ``atmosphere.ap``, or the moderate :data:`satdrag_jax.atmosphere.MSIS_DEFAULT_ACTIVITY`
+    value (15).
+    """
+    from .atmosphere import MSIS_DEFAULT_ACTIVITY
+
+    return values["atmosphere.date"], float(values.get("atmosphere.ap", MSIS_DEFAULT_ACTIVITY["ap"]))
 
 
 def msis_activity(values: Mapping[str, Any]) -> tuple[float, float, float, int | None]:

@@ -23,6 +23,7 @@ NOTEBOOKS = (
     "02_monte_carlo_lifetime",
     "03_fit_scale_height",
     "04_attitude_resonance",
+    "05_real_atmosphere",
 )
 #: Seconds a single cell may take: the longest is the first fit of notebook 03, which compiles
 #: the Levenberg-Marquardt solver with the laplace model's forward-mode Jacobian.

@@ -53,13 +53,13 @@ def arc_half_width(y, atmosphere, cutoff):
 
     Args:
         y: state vector (lengths in units of ``r1``).
-        atmosphere: the density law (:mod:`satdrag_jax.atmosphere`).
+        atmosphere: the density law (:mod:`satdrag_jax.atmosphere`), taken at ``y[TAU]``.
         cutoff: the arc ends where density < ``exp(-cutoff)`` x the perigee density
             (nondimensional, ``solver.cutoff``).
     """
     e = exact.eccentricity(y)
     p = y[P]
-    rc = atmosphere.cutoff_radius(p / (1.0 + e), cutoff)
+    rc = atmosphere.at(y[exact.TAU]).cutoff_radius(p / (1.0 + e), cutoff)
     safe_e = jnp.where(e > 0.0, e, 1.0)
     cos_c = jnp.where(e > 0.0, (p / rc - 1.0) / safe_e, -2.0)
     return jnp.where(cos_c <= -1.0, jnp.pi, jnp.arccos(jnp.clip(cos_c, -1.0, 1.0)))
@@ -74,12 +74,14 @@ def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, la
 
     Args:
         y: slow state ``(p, k, q, tau, i, node, delta)``, the exact model's state vector
-            (``p`` in units of ``r1``, angles in rad; its ``tau`` entry is not used).
+            (``p`` in units of ``r1``, angles in rad; its ``tau`` entry is the time at which
+            the density law is taken: the slow time, fixed over the revolution averaged).
         forces_before: coefficients on the half-revolution before perigee (``pi < theta <
             2 pi``); for the control (2.1) ``Cy = +C1`` there.
         forces_after: coefficients after perigee (``0 < theta < pi``). Both are
             :class:`~satdrag_jax.dynamics.exact.Forces` ``(eps, cx, cy, cn)``, nondimensional.
-        atmosphere: the density law (density over ``rho1`` of the radius over ``r1``).
+        atmosphere: the density law (density over ``rho1`` of the radius over ``r1``, at
+            time ``y[TAU]``).
         cutoff: the drag arc ends where density < ``exp(-cutoff)`` x the perigee density.
         lateral: static; whether the lateral-force rates (3.1) are computed.
         nodes: static; Gauss-Legendre nodes per half-revolution.
@@ -96,6 +98,7 @@ def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, la
     import jax
 
     x, w = gauss_legendre(nodes)
+    atmosphere = atmosphere.at(y[exact.TAU])  # once per revolution averaged (static: itself)
     theta_c = arc_half_width(y, atmosphere, cutoff)
     theta = theta_c * jnp.asarray(x)
     cos_th, sin_th = jnp.cos(theta), jnp.sin(theta)

@@ -67,7 +67,8 @@ def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
         L: in-plane longitude ``sigma + theta``, rad.
         y: state vector (see module docstring).
         forces: coefficients on this arc.
-        atmosphere: a density law from :mod:`satdrag_jax.atmosphere`.
+        atmosphere: a density law from :mod:`satdrag_jax.atmosphere`, taken at the state's
+            time ``y[TAU]`` (``atmosphere.at``).
         lateral: static; ``False`` skips eq. (3.1) (its rates are zero when ``cn = 0``).
 
     Returns:
@@ -78,7 +79,7 @@ def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
 
 def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = True):
     """:func:`rates_tau` from ``cos(L)`` and ``sin(L)`` (callers that have them save the trig)."""
-    p, k, q, _, inc, _, delta = (y[j] for j in range(N_STATE))
+    p, k, q, tau, inc, _, delta = (y[j] for j in range(N_STATE))
     ec = k * cos_l + q * sin_l  # e cos(theta)
     es = k * sin_l - q * cos_l  # e sin(theta)
     w = 1.0 + ec
@@ -86,7 +87,7 @@ def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = Tr
     v = jnp.sqrt(v2)
     r = p / w
     sqrt_p = jnp.sqrt(p)
-    rho = atmosphere.density(r)
+    rho = atmosphere.at(tau).density(r)  # the law at the state's time (static: itself)
     a = forces.eps * rho * v / sqrt_p
     cx, cy, cn = forces.cx, forces.cy, forces.cn
     cyw = cy / w

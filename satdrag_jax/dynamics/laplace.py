@@ -102,9 +102,9 @@ VALID_LAMBDA_P = max(VALID_LAMBDA_P_BY_CONTROL.values())
 _SQRT_2PI = (2.0 * jnp.pi) ** 0.5
 
 
-def _scale_height(prm, rp):
+def _scale_height(atmosphere, rp):
     """Scale height over ``r1`` at the perigee radius ``rp`` (``h`` for eq. (1.3))."""
-    return prm.atmosphere.scale_height(rp)
+    return atmosphere.scale_height(rp)
 
 
 def lambda_p(y, prm):
@@ -115,14 +115,15 @@ def lambda_p(y, prm):
         prm: :class:`satdrag_jax.params.Params`; only ``prm.atmosphere`` is used.
 
     Returns:
-        ``e p r1 / H``, nondimensional, with ``H`` the local scale height at perigee (zero for
+        ``e p r1 / H``, nondimensional, with ``H`` the local scale height at perigee at the
+        state's time (zero for
         a circular orbit). The rates of :func:`rates` are good to
         1e-2 relative where it exceeds :data:`VALID_LAMBDA_P` (for a given lift law,
         ``VALID_LAMBDA_P_BY_CONTROL[control]``).
     """
     e = exact.eccentricity(y)
     p = y[P]
-    return e * p / _scale_height(prm, p / (1.0 + e))
+    return e * p / _scale_height(prm.atmosphere.at(y[exact.TAU]), p / (1.0 + e))
 
 
 def rates(y, prm, control: str, lateral: bool) -> jnp.ndarray:
@@ -151,9 +152,10 @@ def rates(y, prm, control: str, lateral: bool) -> jnp.ndarray:
     ok = e_raw > 0.0
     e = jnp.where(ok, e_raw, 0.5)  # any admissible value: the e = 0 branch is discarded
     rp = p / (1.0 + e)
-    lam = e / _scale_height(prm, rp)
+    atmosphere = prm.atmosphere.at(y[exact.TAU])  # the law at the slow time (static: itself)
+    lam = e / _scale_height(atmosphere, rp)
     lp = lam * p
-    rho2 = prm.atmosphere.density(rp)  # eq. (1.13)
+    rho2 = atmosphere.density(rp)  # eq. (1.13)
     a = prm.eps * rho2 * (1.0 - e * e) ** 1.5 / jnp.sqrt(2.0 * jnp.pi * lam)
     cx = prm.cx
     e2 = e * e

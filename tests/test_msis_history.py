@@ -1,0 +1,301 @@
+"""The msis atmosphere driven by the solar-flux history (``atmosphere.activity = "history"``).
+
+The law :class:`~satdrag_jax.atmosphere.ActivityLogSpline` interpolates the NRLMSIS profile in
+``ln F10.7a`` between tabulated fluxes and reads the flux from the packaged space-weather file
+at the state's time. Here: the file is read as documented, the table reproduces pymsis at and
+between its fluxes, a constant flux through the new path is the static profile (tables and a
+run), the invariants hold and the decay follows the flux, and the scenario keys validate.
+
+Cost: each tabulated flux is one pymsis table (about 2.7 s on two cores); the tests share a
+four-flux table (84-141 sfu) and the Kosmos 482 scenario's nine-flux one. The Kosmos 482 checks
+that compile the averaged model run with ``SATDRAG_SLOW_TESTS=1``.
+"""
+
+import datetime
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import satdrag_jax as sd
+from satdrag_jax import atmosphere as A
+from satdrag_jax import fit as F
+from satdrag_jax import params, slow
+from satdrag_jax.atmosphere import ActivityLogSpline, TabulatedLogSpline
+from satdrag_jax.constants import R_E_KM, hours_to_tau
+from satdrag_jax.dynamics import laplace
+from satdrag_jax.dynamics.exact import TAU
+from satdrag_jax.scenario import ScenarioError
+
+pytest.importorskip("pymsis")
+
+KOSMOS = Path(sd.__file__).parent / "data" / "kosmos482_6073.tle"
+slow_tier = pytest.mark.skipif(
+    not os.environ.get("SATDRAG_SLOW_TESTS"),
+    reason="tabulates nine fluxes and compiles the averaged model; set SATDRAG_SLOW_TESTS=1",
+)
+R1 = 6520.0
+AP = 15.0
+FLUXES = A.msis_flux_nodes(100.0, 141.0)  # four lattice fluxes: 84.1, 100, 118.9, 141.4 sfu
+
+
+@pytest.fixture(scope="module")
+def table():
+    return A.msis_activity_table(FLUXES, AP)
+
+
+def _law(table, flux, r1=R1):
+    """The law with a constant flux history (three days of ``flux``), and ln rho1."""
+    return ActivityLogSpline.from_table(table, np.full(3, float(flux)), r1)
+
+
+def test_flux_history_reads_the_space_weather_file():
+    f = A.flux_history("2000-01-02")
+    last = datetime.date(2040, 12, 31)
+    assert f.size == (last - datetime.date(2000, 1, 2)).days + 1
+    # Daily rows: the file's f107_obs_center81 of the day (2000-01-02 and 2023-05-15, the
+    # last observed day, and 2023-05-16, the first day of the forecast).
+    day = {d: (datetime.date.fromisoformat(d) - datetime.date(2000, 1, 2)).days
+           for d in ("2000-01-02", "2023-05-15", "2023-05-16", "2040-11-01", "2040-12-01")}
+    assert f[day["2000-01-02"]] == 165.9
+    assert f[day["2023-05-15"]] == 150.6 and f[day["2023-05-16"]] == 150.8
+    # Monthly forecast rows: their values on the first of the month, linear in between, the
+    # last held to the end of its month.
+    assert f[day["2040-11-01"]] == 67.7 and f[day["2040-12-01"]] == 66.8
+    mid = day["2040-11-01"] + 15
+    assert abs(f[mid] - (67.7 + (66.8 - 67.7) * 15 / 30)) < 1e-12
+    assert f[-1] == 66.8
+    assert f.min() > 60.0 and f.max() < 240.0 and not f.flags.writeable
+    with pytest.raises(ValueError, match="covers 1957-10-01 to 2040-12-31"):
+        A.flux_history("2041-01-01")
+
+
+def test_flux_nodes_are_the_lattice_and_cover_the_range():
+    nodes = A.msis_flux_nodes(65.8, 231.9)
+    assert nodes[0] <= 65.8 < nodes[1] and nodes[-2] < 231.9 <= nodes[-1]
+    np.testing.assert_allclose(np.diff(np.log(nodes)), np.log(2.0) / 4, rtol=1e-12)
+    assert 100.0 in nodes and len(nodes) == 9
+    assert len(A.msis_flux_nodes(150.0, 150.0)) == 4  # the spline in ln F needs four
+
+
+def _test_altitudes(nodes, n=60, seed=7):
+    rng = np.random.default_rng(seed)
+    alt = np.asarray(np.sort(rng.uniform(80.0, 2000.0, n)), dtype=np.float32).astype(np.float64)
+    return alt[~np.isin(alt, nodes)]
+
+
+def _absolute_density(law, ln_rho1, alt_km, r1=R1):
+    return np.exp(np.asarray(law.at(0.0).ln_density((R_E_KM + alt_km) / r1)) + float(ln_rho1))
+
+
+def test_table_reproduces_pymsis_at_and_between_its_fluxes(table):
+    alt = _test_altitudes(table.alt_km)
+    # At a tabulated flux the law is that flux's static profile: pymsis to 1e-6, as the
+    # static table (tests/test_msis.py), off the altitude nodes.
+    for flux in FLUXES[1:3]:
+        law, ln_rho1 = _law(table, flux)
+        ref = A.msis_global_mean(alt, flux, flux, AP)
+        err = np.abs(_absolute_density(law, ln_rho1, alt) / ref - 1.0)
+        assert err.max() < 1e-6, (flux, err.max())
+    # Between them: the cubic in ln F. The convergence study of MSIS_FLUX_NODES_PER_DOUBLING
+    # (4 per doubling, 62-248 sfu) measured at most 1.1e-4 below 400 km and 7.9e-4 above;
+    # here, at the mid-points (in ln F) of the interior interval and of the end ones of a
+    # four-flux table, whose end slopes come from the cubic through the four: bounds 2e-4
+    # below 400 km (where drag acts), and 1e-3 (interior) or 2e-3 (end intervals, measured
+    # 1.2e-3 at 91.7 sfu, 1600-2000 km) up to 2000 km.
+    mids = np.sqrt(np.asarray(FLUXES[1:]) * np.asarray(FLUXES[:-1]))
+    for flux, bound in zip(mids, (2e-3, 1e-3, 2e-3)):
+        law, ln_rho1 = _law(table, flux)
+        ref = A.msis_global_mean(alt, flux, flux, AP)
+        err = np.abs(_absolute_density(law, ln_rho1, alt) / ref - 1.0)
+        low = alt < 400.0
+        assert err[low].max() < 2e-4 and err.max() < bound, (flux, err[low].max(), err.max())
+        assert err.max() > 1e-6  # between the fluxes the interpolation is what is measured
+
+
+def test_a_constant_flux_is_the_static_profile(table):
+    static = A.msis_table(100.0, 100.0, AP, None)
+    ref = TabulatedLogSpline.from_km(R_E_KM + static.alt_km, static.ln_rho, static.slope_per_km, R1)
+    law, ln_rho1 = _law(table, 100.0)
+    for tau in (0.0, 3.7, 1e3):  # the flux is held beyond the history's ends
+        got = law.at(tau)
+        np.testing.assert_array_equal(np.asarray(got.r_nodes), np.asarray(ref.r_nodes))
+        np.testing.assert_allclose(np.asarray(got.ln_rho_nodes), np.asarray(ref.ln_rho_nodes),
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(got.slope_nodes), np.asarray(ref.slope_nodes),
+                                   rtol=1e-13)
+    assert abs(float(ln_rho1) - (static.ln_rho[0] - float(ref.ln_rho_nodes[0]))) < 1e-12
+
+
+def _laplace_final(prm, config):
+    def rates(y):
+        return laplace.rates(y, prm, config.control, config.lateral)
+
+    return slow.propagate(prm, config, rates)
+
+
+SHORT = {"stop.e": 0.39, "atmosphere.f107": 100.0, "atmosphere.f107a": 100.0, "atmosphere.ap": AP}
+
+
+def test_a_run_with_constant_flux_equals_the_static_msis_run(table):
+    # paper-1-msis from e = 0.4 to 0.39 at F10.7 = F10.7a = 100, Ap = 15: the static profile,
+    # and the same run with the history law at a constant 100 sfu (the laplace model: the
+    # rates take the law at the state's time, y[TAU], as every model does).
+    config, values = params.split(sd.load_scenario("paper-1-msis", **SHORT))
+    prm = params.build(values, config)
+    law, _ = _law(table, 100.0)
+    prm_h = prm._replace(atmosphere=law)
+    run = jax.jit(_laplace_final, static_argnums=1)
+    a, b = run(prm, config), run(prm_h, config)
+    assert int(a.status) == int(b.status) == 0
+    # The node values agree to 1e-12 (above), so the runs to the solver's round-off.
+    np.testing.assert_allclose(np.asarray(b.y), np.asarray(a.y), rtol=1e-10, atol=1e-12)
+    assert abs(float(b.revolutions) / float(a.revolutions) - 1.0) < 1e-10
+
+
+@pytest.fixture(scope="module")
+def kosmos_prm():
+    """The Kosmos 482 scenario with the flux history: Params and config (nine fluxes)."""
+    sc = sd.load_scenario("kosmos482-msis")
+    config, values = params.split(sc)
+    return sc, config, values, params.build(values, config)
+
+
+def test_the_scenario_reads_the_history_from_its_date(kosmos_prm):
+    _, config, values, prm = kosmos_prm
+    assert config.msis_history == ("2000-01-02", 10.0) and config.msis is None
+    law = prm.atmosphere
+    day = hours_to_tau(24.0, values["atmosphere.r1_km"])
+    start = values["atmosphere.date_offset_days"]
+    f = A.flux_history("2000-01-02")
+    # At the centre of day j (j + 0.5 days after 00:00 UT of the date) the flux is day j's.
+    for j in (0, 1, 400, 5000):
+        assert abs(float(law.flux((j + 0.5 - start) * day)) - f[j]) < 1e-9
+    assert abs(float(law.at(0.0).density(1.0)) - 1.0) < 1e-13  # rho1: at r1 at the start
+    # A later start reads the history further on: the traced offset, no new table.
+    prm2 = params.build({**values, "atmosphere.date_offset_days": start + 400.0}, config)
+    assert abs(float(prm2.atmosphere.flux(0.5 * day - start * day)) - f[400]) < 1e-9
+
+
+def test_density_follows_the_flux_and_is_differentiable_in_time(kosmos_prm):
+    _, _, values, prm = kosmos_prm
+    law = prm.atmosphere
+    day = hours_to_tau(24.0, values["atmosphere.r1_km"])
+    r = (R_E_KM + 400.0) / values["atmosphere.r1_km"]
+
+    def rho(tau):
+        return law.at(tau).density(r)
+
+    # 2001-12 (solar maximum, F10.7a ~ 220) against 2008-12 (minimum, ~ 69): at 400 km
+    # NRLMSIS's density differs by more than 5 (test_msis.py: 5x between 70 and 250 sfu).
+    t_max = (datetime.date(2001, 12, 20) - datetime.date(2000, 1, 2)).days * day
+    t_min = (datetime.date(2008, 12, 20) - datetime.date(2000, 1, 2)).days * day
+    assert float(rho(t_max)) > 5.0 * float(rho(t_min))
+    # d rho / d tau by autodiff against a central difference over 0.2 day between two day
+    # centres (which fall 0.285 day after each whole day from tau = 0: the run starts at
+    # 05:10 UT): the flux is linear there, so the difference is exact but for round-off.
+    t = t_max + 0.6 * day
+    h = 0.1 * day
+    fd = (float(rho(t + h)) - float(rho(t - h))) / (2.0 * h)
+    auto = float(jax.grad(rho)(t))
+    assert abs(auto / fd - 1.0) < 1e-6, (auto, fd)
+
+
+def test_the_flux_exponent_scales_the_density_by_a_power_of_the_flux(kosmos_prm):
+    _, config, values, _ = kosmos_prm
+    beta = 0.7
+    plain = params.build({**values, "atmosphere.flux_exponent": 0.0}, config).atmosphere
+    tilted = params.build({**values, "atmosphere.flux_exponent": beta}, config).atmosphere
+    r = jnp.linspace(0.99, 1.2, 5)
+    day = hours_to_tau(24.0, values["atmosphere.r1_km"])
+    f0 = float(plain.flux(0.0))
+    for tau in (0.0, 700.0 * day, 3000.0 * day):
+        ratio = np.asarray(tilted.at(tau).density(r) / plain.at(tau).density(r))
+        expected = (float(plain.flux(tau)) / f0) ** beta
+        np.testing.assert_allclose(ratio, expected, rtol=1e-12)
+    assert abs(float(tilted.at(0.0).density(1.0)) - 1.0) < 1e-13  # rho1 does not move
+
+
+def test_invariants_no_drag_and_the_energy_only_falls(kosmos_prm):
+    # The laplace model (cheap to compile) on the flux history: 3 years of Kosmos 482.
+    _, config, values, prm = kosmos_prm
+    run = jax.jit(_laplace_final, static_argnums=1)
+    days = 3 * 365.25
+    config_t = config
+    tau_stop = hours_to_tau(24.0 * days, values["atmosphere.r1_km"])
+    free = run(prm._replace(eps=jnp.asarray(0.0), tau_stop=tau_stop), config_t)
+    assert int(free.status) == 0 and abs(float(free.y[TAU]) - float(tau_stop)) < 1e-9
+    np.testing.assert_allclose(np.asarray(free.y[:3]), np.asarray([prm.p0, prm.e0 * np.cos(prm.sigma0),
+                                                                    prm.e0 * np.sin(prm.sigma0)]),
+                               rtol=0, atol=1e-12)
+    # With drag: a (hence the energy) falls at every sample, through two solar maxima.
+    taus = jnp.linspace(0.0, tau_stop, 40)
+
+    def sampled(p):
+        def rates(y):
+            return laplace.rates(y, p, config_t.control, config_t.lateral)
+
+        return slow.propagate(p, config_t, rates, sample_tau=taus)
+
+    out = jax.jit(sampled)(prm._replace(tau_stop=tau_stop))
+    rows = np.asarray(out.samples)  # tau, p, e, ...
+    a = rows[:, 1] / (1.0 - rows[:, 2] ** 2)
+    assert np.all(np.isfinite(a)) and np.all(np.diff(a) < 0.0)
+    # The decay follows the flux (2000-2003: F10.7a between about 130 and 235 sfu): the rate
+    # of fall of a over each interval rises and falls with the flux there.
+    rate = -np.diff(a) / np.diff(rows[:, 0])
+    mid = 0.5 * (rows[1:, 0] + rows[:-1, 0])
+    flux = np.asarray(jax.vmap(prm.atmosphere.flux)(jnp.asarray(mid)))
+    assert np.corrcoef(rate, flux)[0, 1] > 0.8, np.corrcoef(rate, flux)[0, 1]
+
+
+def test_scenario_keys_validate():
+    base = {"atmosphere.model": "msis", "atmosphere.activity": "history",
+            "atmosphere.date": "2000-01-02"}
+    sc = sd.load_scenario("paper-1", **base)
+    config, values = params.split(sc)
+    assert config.msis_history == ("2000-01-02", 15.0) and "atmosphere.date_offset_days" not in values
+    no_date = {k: v for k, v in base.items() if k != "atmosphere.date"}
+    cases = (
+        ({"atmosphere.activity": "history"}, "needs atmosphere.model = 'msis'"),
+        (no_date, "give atmosphere.date"),
+        ({**base, "atmosphere.f107a": 150.0}, "atmosphere.f107a = 150.0: with atmosphere.activity"),
+        ({**base, "atmosphere.date": "2041-02-01"}, "covers 1957-10-01 to 2040-12-31"),
+        ({"atmosphere.model": "msis", "atmosphere.date_offset_days": 1.0}, "only with"),
+        ({**base, "atmosphere.activity": "daily"}, "must be one of 'constant', 'history'"),
+        ({**base, "atmosphere.date_offset_days": -1.0}, "must be in"),
+    )
+    for overrides, words in cases:
+        with pytest.raises(ScenarioError, match=words):
+            sd.load_scenario("paper-1", **overrides)
+    # A constant activity stays the static table (and the key may be given).
+    config, _ = params.split(sd.load_scenario("paper-1-msis", **{"atmosphere.activity": "constant"}))
+    assert config.msis == (150.0, 150.0, 15.0, None) and config.msis_history is None
+
+
+@slow_tier
+def test_kosmos482_follows_the_observed_decay_far_closer_than_the_exponential():
+    """The packaged eps and flux exponent (the fit's, averaged model) against the 2000-2025
+    TLEs: rms timing residual (span weights) measured 46.7 days, max 80 days, against
+    hundreds of days for the constant exponential fit (kosmos482). Issue 10's target, 30
+    days, is not met: what is left is systematic (the model early by 55-80 days in 2021-2023,
+    after the deep minima of 2008-2009 and 2019-2020; 73 days late on 2025-01-02, where the
+    activity is the May 2023 forecast, which cycle 25 exceeded), for the density-history fit
+    (item 3). The fit itself returns the packaged values; Levenberg-Marquardt ends at the
+    solver's noise floor ("no step lowers the cost") short of the 1e-10 decrement test."""
+    obs = sd.load_observations(KOSMOS)
+    msis = F.timing_residuals(F.fit_scenario(obs, "kosmos482-msis"), obs, "averaged")
+    exp = F.timing_residuals(F.fit_scenario(obs, "kosmos482"), obs, "averaged")
+    assert msis.rms_days < 50.0 and msis.max_abs_days < 100.0, msis
+    assert exp.rms_days > 300.0 and exp.rms_days > 5.0 * msis.rms_days, exp
+    keys = ("vehicle.eps", "atmosphere.flux_exponent")
+    res = F.fit(obs, "kosmos482-msis", params=keys, model="averaged")
+    packaged = sd.load_scenario("kosmos482-msis")
+    for k in keys:
+        assert abs(res.params[k] - packaged[k]) < 0.1 * res.stderr[k], (k, res.params[k])
+    day = np.datetime64(res.predicted_reentry_utc)
+    assert np.datetime64("2025-01-02") < day < np.datetime64("2026-01-01")
+    assert 0.0 < res.reentry_stderr_days < 30.0
