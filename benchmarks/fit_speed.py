@@ -1,0 +1,101 @@
+"""The Kosmos 482 fit timed as a user meets it: a fresh process, a cold compilation cache.
+
+    python benchmarks/fit_speed.py [--models averaged,laplace] [--repeats 1]
+
+Each case starts one ``python -c`` process that loads ``satdrag_jax/data/kosmos482_6073.tle``
+and calls ``satdrag_jax.fit.fit(obs, model=M, start=...)`` from a start 50 % away from the
+fitted values (H x 1.5, eps x 0.5), with ``SATDRAG_CACHE_DIR`` set to an empty folder, so the
+wall time includes Python start-up, JAX compilation of the model's Jacobian and every
+Levenberg-Marquardt iteration (issue 6: under 30 s). The table is printed and written to
+``benchmarks/results/fit_speed.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _machine import machine
+
+START = {"atmosphere.H_km": 45.0, "vehicle.eps": 0.8e-6}  # fitted: 29.9 km, 1.667e-6
+
+CHILD = """
+import json, time
+import jax
+jax.config.update("jax_enable_x64", True)
+from pathlib import Path
+import satdrag_jax as sd
+from satdrag_jax import fit as F
+from satdrag_jax.observations import load_observations
+obs = load_observations(Path(sd.__file__).parent / "data" / "kosmos482_6073.tle")
+t0 = time.perf_counter()
+res = F.fit(obs, model={model!r}, start={start!r})
+print(json.dumps({{"fit_s": time.perf_counter() - t0, "converged": bool(res.converged),
+                  "iterations": int(res.iterations), "params": res.params,
+                  "stderr": res.stderr, "reentry": str(res.predicted_reentry_utc)}}))
+"""
+
+
+def run_case(model: str) -> dict:
+    env = dict(os.environ)
+    env["SATDRAG_CACHE_DIR"] = tempfile.mkdtemp(prefix="satdrag-bench-cache-")  # cold
+    code = CHILD.format(model=model, start=START)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"the {model} fit failed:\n{proc.stderr[-2000:]}")
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["wall_s"] = wall
+    return out
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", default="averaged,laplace")
+    ap.add_argument("--repeats", type=int, default=1)
+    args = ap.parse_args(argv)
+    load0 = os.getloadavg()[0]
+    rows = []
+    for model in args.models.split(","):
+        for _ in range(args.repeats):
+            r = run_case(model)
+            rows.append((model, r))
+            print(f"{model}: {r['wall_s']:.1f} s wall ({r['fit_s']:.1f} s in fit), "
+                  f"{r['iterations']} iterations, converged {r['converged']}", flush=True)
+    lines = [
+        "# Kosmos 482 fit from a start 50 % away, fresh process, cold compilation cache",
+        "",
+        (f"Machine: {machine()}; load average {load0:.2f} at the start, "
+         f"{os.getloadavg()[0]:.2f} at the end."),
+        "",
+        (f"Start: {START} (the fit: H ~ 29.9 km, eps ~ 1.667e-6). Wall time of the whole "
+         "process: start-up, compilation, every iteration, the re-entry propagation."),
+        "",
+        "| model | wall s | in fit() s | iterations | converged | H km | eps | re-entry |",
+        "|---|---:|---:|---:|---|---:|---:|---|",
+    ]
+    for model, r in rows:
+        p, s = r["params"], r["stderr"]
+        lines.append(
+            f"| {model} | {r['wall_s']:.1f} | {r['fit_s']:.1f} | {r['iterations']} | "
+            f"{'yes' if r['converged'] else 'no'} | {p['atmosphere.H_km']:.2f} +- "
+            f"{s['atmosphere.H_km']:.2f} | {p['vehicle.eps']:.4g} +- {s['vehicle.eps']:.2g} | "
+            f"{r['reentry'][:10]} |")
+    lines += ["", (f"Command: `python benchmarks/fit_speed.py --models {args.models} "
+                   f"--repeats {args.repeats}`"), ""]
+    text = "\n".join(lines)
+    print(text)
+    (Path(__file__).parent / "results" / "fit_speed.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()
