@@ -7,7 +7,8 @@ and calls ``satdrag_jax.fit.fit(obs, model=M, start=...)`` from a start 50 % awa
 fitted values (H x 1.5, eps x 0.5), with ``SATDRAG_CACHE_DIR`` set to an empty folder, so the
 wall time includes Python start-up, JAX compilation of the model's Jacobian and every
 Levenberg-Marquardt iteration (issue 6: under 30 s). The table is printed and written to
-``benchmarks/results/fit_speed.md``.
+``benchmarks/results/fit_speed.md``. Each case runs twice on one cache folder: cold (empty),
+then warm (the compiled programs the first process stored, as every later fit finds them).
 """
 
 from __future__ import annotations
@@ -43,9 +44,9 @@ print(json.dumps({{"fit_s": time.perf_counter() - t0, "converged": bool(res.conv
 """
 
 
-def run_case(model: str) -> dict:
+def run_case(model: str, cache_dir: str) -> dict:
     env = dict(os.environ)
-    env["SATDRAG_CACHE_DIR"] = tempfile.mkdtemp(prefix="satdrag-bench-cache-")  # cold
+    env["SATDRAG_CACHE_DIR"] = cache_dir
     code = CHILD.format(model=model, start=START)
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
@@ -67,12 +68,17 @@ def main(argv=None) -> None:
     rows = []
     for model in args.models.split(","):
         for _ in range(args.repeats):
-            r = run_case(model)
-            rows.append((model, r))
-            print(f"{model}: {r['wall_s']:.1f} s wall ({r['fit_s']:.1f} s in fit), "
-                  f"{r['iterations']} iterations, converged {r['converged']}", flush=True)
+            cache = tempfile.mkdtemp(prefix="satdrag-bench-cache-")
+            # Cold: an empty compilation cache (a user's first fit); warm: a second process
+            # on the cache the first one filled (every later fit of that model).
+            for cache_state in ("cold", "warm"):
+                r = run_case(model, cache)
+                rows.append((model, cache_state, r))
+                print(f"{model} ({cache_state} cache): {r['wall_s']:.1f} s wall "
+                      f"({r['fit_s']:.1f} s in fit), {r['iterations']} iterations, "
+                      f"converged {r['converged']}", flush=True)
     lines = [
-        "# Kosmos 482 fit from a start 50 % away, fresh process, cold compilation cache",
+        "# Kosmos 482 fit from a start 50 % away, fresh process, cold and warm compilation cache",
         "",
         (f"Machine: {machine()}; load average {load0:.2f} at the start, "
          f"{os.getloadavg()[0]:.2f} at the end."),
@@ -80,13 +86,14 @@ def main(argv=None) -> None:
         (f"Start: {START} (the fit: H ~ 29.9 km, eps ~ 1.667e-6). Wall time of the whole "
          "process: start-up, compilation, every iteration, the re-entry propagation."),
         "",
-        "| model | wall s | in fit() s | iterations | converged | H km | eps | re-entry |",
-        "|---|---:|---:|---:|---|---:|---:|---|",
+        "| model | compilation cache | wall s | in fit() s | iterations | converged | H km | eps "
+        "| re-entry |",
+        "|---|---|---:|---:|---:|---|---:|---:|---|",
     ]
-    for model, r in rows:
+    for model, cache_state, r in rows:
         p, s = r["params"], r["stderr"]
         lines.append(
-            f"| {model} | {r['wall_s']:.1f} | {r['fit_s']:.1f} | {r['iterations']} | "
+            f"| {model} | {cache_state} | {r['wall_s']:.1f} | {r['fit_s']:.1f} | {r['iterations']} | "
             f"{'yes' if r['converged'] else 'no'} | {p['atmosphere.H_km']:.2f} +- "
             f"{s['atmosphere.H_km']:.2f} | {p['vehicle.eps']:.4g} +- {s['vehicle.eps']:.2g} | "
             f"{r['reentry'][:10]} |")

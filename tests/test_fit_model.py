@@ -281,7 +281,6 @@ def test_kosmos482_averaged_model_agrees_with_laplace():
     assert abs(avg.reentry_days - lap.reentry_days) < 1.0
 
 
-@slow
 def test_recovery_from_exact_model_data_with_the_averaged_model():
     """Issue 6: data from the exact model (paper-1's decay, e 0.4 -> 0.085 in 530
     revolutions, sampled at 230 epochs, seeded noise) fitted with the averaged model: the
