@@ -101,10 +101,11 @@ def test_circular_and_nearly_circular_starts(model):
     r = group(model, "circular")
     if model == "laplace":
         # e -> 0 is far outside the asymptotics (lambda p -> 0): flagged, whatever it gives
-        # (0 < e0 <= 1e-12: test_laplace_tiny_nonzero_eccentricity_runs_or_says_invalid).
-        e0 = r["in:orbit.e0"]
-        contract(model, r, (e0 == 0.0) | (e0 > 1e-12))
-        assert not r["in_validity"].any() and np.all(r["lambda_p_min"] < 1.0)
+        # (0 < e0 <= 1e-12 says invalid, with NaN results:
+        # test_laplace_tiny_nonzero_eccentricity_runs_or_says_invalid).
+        contract(model, r)
+        ran = r["status_name"] != "invalid"
+        assert not r["in_validity"].any() and np.all(r["lambda_p_min"][ran] < 1.0)
         return
     contract(model, r)
     assert (r["status_name"] == "stopped").all()  # 1 day at 200 km: no re-entry
