@@ -190,31 +190,29 @@ def make_problem(days: float, batch: int) -> Problem:
 # -- the peers' right-hand side, written independently of satdrag_jax -----------------------------
 
 
-def rhs_float(t, y, h, eps, cx):
-    """(dL, dp, dk, dq)/dtau on Python floats (scipy)."""
-    L, p, k, q = y
-    c, s = math.cos(L), math.sin(L)
+def _rhs_terms(L, p, k, q, h, eps, cx, cos, sin, sqrt, exp):
+    """(dL, dp, dk, dq)/dtau with the elementary functions given (math or jax.numpy)."""
+    c, s = cos(L), sin(L)
     ec = k * c + q * s
     w = 1.0 + ec
-    v = math.sqrt(1.0 + 2.0 * ec + k * k + q * q)
-    sp = math.sqrt(p)
-    rho = math.exp((1.0 - p / w) / h)
+    v = sqrt(1.0 + 2.0 * ec + k * k + q * q)
+    sp = sqrt(p)
+    rho = exp((1.0 - p / w) / h)
     a = 2.0 * cx * eps * rho * v / sp
-    return np.array([w * w / (p * sp), -2.0 * cx * eps * rho * sp * v, -a * (k + c), -a * (q + s)])
+    return w * w / (p * sp), -2.0 * cx * eps * rho * sp * v, -a * (k + c), -a * (q + s)
+
+
+def rhs_float(t, y, h, eps, cx):
+    """(dL, dp, dk, dq)/dtau on Python floats (scipy: math is faster than numpy on scalars)."""
+    L, p, k, q = y
+    return np.array(_rhs_terms(L, p, k, q, h, eps, cx, math.cos, math.sin, math.sqrt, math.exp))
 
 
 def rhs_jax(t, y, args):
     """(dL, dp, dk, dq)/dtau in jax.numpy (diffrax); args = (h, eps, cx)."""
     h, eps, cx = args
-    L, p, k, q = y[0], y[1], y[2], y[3]
-    c, s = jnp.cos(L), jnp.sin(L)
-    ec = k * c + q * s
-    w = 1.0 + ec
-    v = jnp.sqrt(1.0 + 2.0 * ec + k * k + q * q)
-    sp = jnp.sqrt(p)
-    rho = jnp.exp((1.0 - p / w) / h)
-    a = 2.0 * cx * eps * rho * v / sp
-    return jnp.stack([w * w / (p * sp), -2.0 * cx * eps * rho * sp * v, -a * (k + c), -a * (q + s)])
+    return jnp.stack(_rhs_terms(y[0], y[1], y[2], y[3], h, eps, cx,
+                                jnp.cos, jnp.sin, jnp.sqrt, jnp.exp))
 
 
 def import_heyoka():
