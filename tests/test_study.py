@@ -224,6 +224,32 @@ def test_interrupt_and_resume_gives_the_identical_file(tmp_path, ext):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([ref.name, out.name])
 
 
+def test_exact_members_run_sorted_by_predicted_lifetime_and_resume(tmp_path, monkeypatch):
+    """The exact model's members run in the order of the closed forms' lifetime (chunks of
+    similar cost), the table stays in member order, a chunk file names its members, and the
+    results equal those of a run in member order. A short horizon keeps it cheap."""
+    sc = sd.load_scenario("paper-1", **{"stop.e": 0.395})
+    grid = {"atmosphere.H_km": [26.0, 14.0, 20.0, 30.0, 17.0]}
+    t_pred = study.sweep(sc, grid, model="analytic", progress=False)["t_hours"].to_numpy()
+    expected = np.argsort(t_pred)
+    assert not np.array_equal(expected, np.arange(5))  # the order is not the trivial one
+    out = tmp_path / "exact.csv"
+    with pytest.raises(Stop):
+        study.sweep(sc, grid, model="exact", out=out, chunk_size=2, progress=_stop_after(1, 2))
+    with np.load(tmp_path / "exact.csv.chunks" / "chunk-00000000.npz") as z:
+        assert z["member"].tolist() == expected[:2].tolist()  # the two shortest-lived first
+        first = z["t_hours"].copy()
+    df = study.sweep(sc, grid, model="exact", out=out, chunk_size=2, resume=True, progress=False)
+    assert df["atmosphere.H_km"].tolist() == grid["atmosphere.H_km"]
+    np.testing.assert_array_equal(df["t_hours"].to_numpy()[expected[:2]], first)
+    monkeypatch.setattr(study, "_BALANCED_MODELS", ())
+    plain = study.sweep(sc, grid, model="exact", chunk_size=2, progress=False)
+    _assert_same_results(df, plain)
+    assert (df["status"] == "stopped").all()
+    # The prediction orders the cost: revolutions grow with the predicted lifetime.
+    assert np.all(np.diff(df["revolutions"].to_numpy()[expected]) >= 0)
+
+
 def test_resume_with_changed_inputs_is_refused(tmp_path):
     out = tmp_path / "mc.csv"
     dists = {"atmosphere.H_km": "normal(20,2)"}
