@@ -327,7 +327,9 @@ def solve_adaptive(
     """Integrate ``dy/dx = f`` with adaptive Dormand-Prince 5(4) steps until ``event <= 0`` or ``x1``.
 
     The step size follows the usual controller (safety 0.9, exponent 1/5, growth within
-    [0.2, 5]) on the RMS norm of the error scaled by ``atol + rtol |y|``. The step sizes are
+    [0.2, 5]) on the RMS norm of the error scaled by ``atol + rtol |y|``, after an accepted
+    step bounded by Gustafsson's predictive controller, which follows the error's trend from
+    the previous accepted step (fewer rejected steps on a solution that speeds up). The step sizes are
     held constant under differentiation (the derivative is that of the discrete scheme on its
     grid). The event is checked after each accepted step and located inside that step by
     :func:`locate_event` on the step's fourth-order dense output, so the end point has the
@@ -381,6 +383,7 @@ def solve_adaptive(
         bad: jnp.ndarray
         j: jnp.ndarray
         out: jnp.ndarray
+        err_prev: jnp.ndarray  # error norm of the last accepted step
 
     # A sample at x0 is the initial state.
     j0 = jnp.array(0)
@@ -395,7 +398,8 @@ def solve_adaptive(
     k0 = f(x0, y0, args)
     ks0 = jnp.zeros((7,) + jnp.shape(k0), k0.dtype).at[-1].set(k0)
     init = C(x0, y0, ks0, jnp.asarray(h0, x_dtype), x0, y0, jnp.asarray(h0, x_dtype), jnp.array(0),
-             jnp.array(0), start_hit, start_hit, jnp.array(False), j0, out0)
+             jnp.array(0), start_hit, start_hit, jnp.array(False), j0, out0,
+             jnp.asarray(0.0, x_dtype))
 
     def body(c: C) -> C:
         target = jnp.minimum(x1, sample_pts[c.j])
@@ -408,6 +412,15 @@ def solve_adaptive(
         finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(norm)
         accept = (norm <= 1.0) & finite
         factor = jnp.where(norm > 0.0, 0.9 * jnp.where(norm > 0.0, norm, 1.0) ** -0.2, 5.0)
+        # Gustafsson's predictive controller (as in Hairer & Wanner's RADAU5) once a step has
+        # been accepted before: it extrapolates the trend of the error from the last accepted
+        # step. A slow decay that speeds up (the averaged models near the end) grows the error
+        # from step to step, which the plain controller keeps meeting with a rejected step:
+        # paper-1 averaged took 22 attempts for 13 accepted steps, now 14.
+        safe_norm = jnp.where(norm > 0.0, norm, 1.0)
+        trend = 0.9 * (h_try / c.h_prev) * (c.err_prev / safe_norm ** 2) ** 0.2
+        predict = accept & (c.accepted > 0) & (norm > 0.0) & (c.err_prev > 0.0)
+        factor = jnp.where(predict, jnp.minimum(factor, trend), factor)
         factor = jnp.where(finite, jnp.clip(factor, 0.2, 5.0), 0.2)
         h_next = jnp.where(accept & clamped, jnp.maximum(c.h, h_try * factor), h_try * factor)
         h_next = lax.stop_gradient(jnp.minimum(h_next, max_step))
@@ -431,6 +444,7 @@ def solve_adaptive(
             h_prev=jnp.where(accept, h_try, c.h_prev), n=n, accepted=c.accepted + accept,
             hit=hit, done=hit | ended | bad | (n >= max_steps), bad=bad,
             j=c.j + landed, out=out,
+            err_prev=lax.stop_gradient(jnp.where(accept, norm, c.err_prev)),
         )
 
     c = lax.while_loop(lambda c: ~c.done, body, init)

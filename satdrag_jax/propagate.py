@@ -194,6 +194,14 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
         sigma = _sigma(y, c.sigma)
         theta_c = _cutoff_angle(y, prm)
         Lp = sigma + TWO_PI * c.m
+        if not controlled:
+            # The arc's ends and its split at perigee are held constant under differentiation.
+            # At the ends the density is below exp(-cutoff) of the perigee's, so coasting a
+            # little further or less changes nothing above round-off; the split is no switch
+            # when no control acts, so it moves only the quadrature grid. Neither moves the
+            # result (to the scheme's accuracy), and the nodes' sin L and cos L need no
+            # tangents. A switched control keeps them: its switch at perigee is real.
+            Lp, theta_c = lax.stop_gradient(Lp), lax.stop_gradient(theta_c)
         x_a = jnp.maximum(L, Lp - theta_c)
         x_mid = jnp.maximum(L, Lp)
 
