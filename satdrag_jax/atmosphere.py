@@ -14,8 +14,9 @@ Time: ``atm.at(tau)`` is the law at the nondimensional time ``tau`` (the state's
 entry, from the start of the run), a law with the three methods above. Every model asks for
 the density through it, so a law may change over a run. The static laws return themselves (no
 cost, nothing traced); :class:`ActivityLogSpline` (NRLMSIS driven by the solar-flux history)
-returns the :class:`TabulatedLogSpline` of that moment. A later law (a fitted density factor
-in time) plugs in the same way.
+returns the :class:`TabulatedLogSpline` of that moment; :class:`FactorHistory` (any law
+times a smooth factor of time, fitted to a decay by :func:`satdrag_jax.fit.fit`) returns the
+law of that moment, :class:`Scaled`.
 
 The jittable laws do not validate their parameters (the scenario file and
 :func:`log_spline_table` do): a non-positive ``h`` or a table whose density does not fall
@@ -26,7 +27,8 @@ standard table, ``ln rho`` piecewise linear), :class:`TabulatedLogSpline` (``ln 
 cubic spline, here the global-mean NRLMSIS 2.1 profile of :func:`msis_table`, tabulated once
 per solar and geomagnetic activity with the optional package ``pymsis``) and
 :class:`ActivityLogSpline` (that profile tabulated over the 81-day mean solar flux too, and
-driven by its history, :func:`flux_history`).
+driven by its history, :func:`flux_history`); any of them times a density factor in time,
+:class:`FactorHistory`.
 """
 
 from __future__ import annotations
@@ -770,3 +772,109 @@ def flux_history(date: str):
     out = np.interp(days, t, f)
     out.setflags(write=False)
     return out
+
+
+# --- A density factor in time ----------------------------------------------------------------
+
+
+class Scaled(NamedTuple):
+    """A static law with its density multiplied by ``exp(ln_factor)`` at every height.
+
+    The scale height and the cutoff radius (which depend on ratios of densities) are the
+    law's own. :meth:`FactorHistory.at` returns one of these.
+
+    Attributes:
+        law: a static density law (one whose ``at`` returns itself).
+        ln_factor: ``ln`` of the factor, nondimensional (scalar).
+    """
+
+    law: object
+    ln_factor: jnp.ndarray
+
+    def density(self, r):
+        """Density over ``rho1`` at nondimensional radius ``r``: the law's times the factor."""
+        return jnp.exp(self.ln_factor) * self.law.density(r)
+
+    def cutoff_radius(self, rp, x):
+        """Radius (units of ``r1``) where the density has fallen by ``exp(-x)`` from ``rp``."""
+        return self.law.cutoff_radius(rp, x)
+
+    def scale_height(self, r):
+        """Local scale height over ``r1`` (the law's: a factor does not change it)."""
+        return self.law.scale_height(r)
+
+    def at(self, tau):
+        """The law at time ``tau``: itself (already taken at one time)."""
+        return self
+
+
+@functools.lru_cache(maxsize=32)
+def natural_spline_slope_matrix(n: int):
+    """``G`` with ``m = G @ y``: node slopes of the natural cubic spline through ``n`` nodes.
+
+    Nodes at unit spacing (divide the slopes by the spacing for other units). The natural
+    spline (zero curvature at both ends) is the interpolant of least ``integral of s''^2``,
+    the roughness the density-history fit penalises; with two nodes it is the straight line.
+    The slopes are linear in the values, so the matrix is formed once per ``n`` (NumPy,
+    read-only) and the spline stays linear, hence trivially differentiable, in ``y``.
+
+    Raises:
+        ValueError: for ``n < 2``.
+    """
+    import numpy as np
+
+    if n < 2:
+        raise ValueError(f"natural spline: {n} nodes; at least 2 are needed")
+    # Rows: 2 m0 + m1 = 3 (y1 - y0); m_{i-1} + 4 m_i + m_{i+1} = 3 (y_{i+1} - y_{i-1});
+    # m_{n-2} + 2 m_{n-1} = 3 (y_{n-1} - y_{n-2}).
+    a = np.zeros((n, n))
+    b = np.zeros((n, n))
+    a[0, :2] = (2.0, 1.0)
+    b[0, :2] = (-3.0, 3.0)
+    a[-1, -2:] = (1.0, 2.0)
+    b[-1, -2:] = (-3.0, 3.0)
+    for i in range(1, n - 1):
+        a[i, i - 1:i + 2] = (1.0, 4.0, 1.0)
+        b[i, i - 1] = -3.0
+        b[i, i + 1] = 3.0
+    g = np.linalg.solve(a, b)
+    g.setflags(write=False)
+    return g
+
+
+class FactorHistory(NamedTuple):
+    """A law whose density is multiplied by a smooth factor of time, ``exp(s(tau))``.
+
+    ``s`` is the natural cubic spline through the values ``ln_factor[k]`` at the evenly spaced
+    knots ``t0 + k dt`` (:func:`natural_spline_slope_matrix`), held at its end values before the
+    first knot and after the last. :meth:`at` returns the base law at ``tau``
+    (``base.at(tau)``, so a law that already changes in time, :class:`ActivityLogSpline`, keeps
+    doing so) scaled by ``exp(s(tau))``: :class:`Scaled`. Linear in ``ln_factor`` and smooth
+    in it and in ``tau`` inside the knots; :func:`satdrag_jax.fit.fit` fits ``ln_factor``
+    (``density_history``).
+
+    Attributes:
+        base: any density law of this module.
+        ln_factor: ``s`` at the knots, ``(K,)``, ``K >= 2``, nondimensional.
+        t0: time of the first knot (tau, from the start of the run).
+        dt: knot spacing (tau), positive.
+    """
+
+    base: object
+    ln_factor: jnp.ndarray
+    t0: jnp.ndarray
+    dt: jnp.ndarray
+
+    def log_factor(self, tau):
+        """``s(tau)``: ``ln`` of the density factor at time ``tau`` (nondimensional)."""
+        n = self.ln_factor.shape[0]
+        slopes = jnp.asarray(natural_spline_slope_matrix(n)) @ self.ln_factor  # per knot
+        x = (tau - self.t0) / self.dt
+        j = jnp.clip(jnp.floor(x), 0, n - 2).astype(jnp.int32)
+        a, b, c, d = _hermite_weights(jnp.clip(x - j, 0.0, 1.0), 1.0)
+        y, m = self.ln_factor, slopes
+        return a * y[j] + b * m[j] + c * y[j + 1] + d * m[j + 1]
+
+    def at(self, tau):
+        """The base law at ``tau`` with its density times ``exp(s(tau))``: :class:`Scaled`."""
+        return Scaled(self.base.at(tau), self.log_factor(tau))

@@ -11,6 +11,7 @@
     satdrag montecarlo NAME_OR_PATH --dist KEY=normal(MU,SIGMA) [--dist ...] --n N [--seed S]
         [--model M] [--set ...] [--out FILE] [--chunk N] [--resume] [--json] [--plot FILE.png]
     satdrag fit OBSERVATIONS [--scenario S] [--params K,K] [--model M] [--plot FILE.png] [--json]
+        [--density-history [--knots N] [--smoothing LAMBDA]]
 
 Bad input (an unknown key, a value out of range, a malformed file) prints one line naming the
 field, its value and what is allowed, and exits with status 2; never a traceback.
@@ -425,6 +426,28 @@ def _fit_summary(res):
         lines.append(f"  re-entry (perigee {alt:g} km) {res.reentry_days:.2f} days after the last")
     else:
         lines.append(f"  re-entry (perigee {alt:g} km) not reached")
+    dh = res.density_history
+    if dh is not None:
+        lines.append(f"  density history          {dh.t_days.shape[0]} knots, smoothing "
+                     f"{dh.smoothing:.3g}, {dh.effective_parameters:.1f} effective parameters")
+        for j in range(dh.t_days.shape[0]):
+            when = dh.dates[j] if dh.dates else f"day {dh.t_days[j]:.1f}"
+            flux = ""
+            if dh.f107_81d is not None:
+                flux = f"   F10.7a {dh.f107_81d[j]:6.1f}{'' if dh.f107_observed[j] else ' (forecast)'}"
+            lines.append(f"    {when:22s} factor {dh.factor[j]:6.3f} +- {dh.stderr[j]:5.3f}{flux}")
+        if dh.correlation_f107_81d is not None:
+            lines.append(f"  correlation with F10.7a  {dh.correlation_f107_81d:+.3f} (ln factor against "
+                         f"ln F10.7a at the knots with observed flux; slope "
+                         f"{dh.slope_vs_log_f107_81d:.2f})")
+        if dh.correlation_f107_81d_intervals is not None:
+            lines.append(f"                           {dh.correlation_f107_81d_intervals:+.3f} (ln mean "
+                         f"factor against ln mean F10.7a over the "
+                         f"{int(sum(dh.interval_observed))} spans between observations with "
+                         "observed flux)")
+        tm = dh.timing
+        lines.append(f"  timing residual          rms {tm.rms_days:.3g} days (span weights), "
+                     f"{tm.rms_equal_days:.3g} (equal), max {tm.max_abs_days:.3g}")
     lines.append(f"  wall                     {res.wall_s:.2f} s")
     return "\n".join(lines)
 
@@ -438,12 +461,26 @@ def _cmd_fit(args):
     except ObservationError as exc:
         raise ScenarioError(str(exc)) from None
     sc = None if args.scenario is None else load_scenario(args.scenario)
-    keys = tuple(k.strip() for k in args.params.split(",") if k.strip())
+    for flag, value in (("--knots", args.knots), ("--smoothing", args.smoothing)):
+        if value is not None and not args.density_history:
+            raise ScenarioError(f"{flag} {value:g}: only with --density-history")
+    params = args.params
+    if params is None:
+        # Beside a density history only the path (perigee against e) determines H, and the
+        # path carries the luni-solar and zonal perturbations the model leaves out: a given
+        # scenario's H (a plain fit's, say) is kept; without one H is fitted too.
+        params = ("vehicle.eps" if args.density_history and sc is not None
+                  else "atmosphere.H_km,vehicle.eps")
+    keys = tuple(k.strip() for k in params.split(",") if k.strip())
     _check_plot(args.plot)
     _setup_jax()
     from .fit import fit, plot_fit
 
-    res = fit(obs, sc, params=keys, model=args.model)
+    history = {}
+    if args.density_history:
+        history = {"density_history": True if args.knots is None else args.knots,
+                   "smoothing": args.smoothing}
+    res = fit(obs, sc, params=keys, model=args.model, **history)
     if args.plot is not None:
         try:
             plot_fit(res, args.plot)
@@ -468,15 +505,36 @@ def _positive_int(text):
     return value
 
 
+def _knots(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"{value} knots: a density history needs at least 2")
+    return value
+
+
+def _nonnegative_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0.0 <= value < math.inf):
+        raise argparse.ArgumentTypeError(f"{text}: must be a finite number >= 0")
+    return value
+
+
 def _add_study_options(p, models):
-    from .study import DEFAULT_CHUNK_SIZE, DEFAULT_MODEL
+    from .study import DEFAULT_CHUNK_SIZE, DEFAULT_MODEL, MODEL_CHUNK_SIZE
 
     p.add_argument("scenario", help="built-in name (see `satdrag scenarios`) or path to a TOML file")
     p.add_argument("--model", default=DEFAULT_MODEL, choices=models)
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a value of the base scenario")
-    p.add_argument("--chunk", type=_positive_int, default=DEFAULT_CHUNK_SIZE, metavar="N",
-                   help=f"members per chunk, the unit of saved work (default {DEFAULT_CHUNK_SIZE})")
+    p.add_argument("--chunk", type=_positive_int, default=None, metavar="N",
+                   help=f"members per chunk, the unit of saved work (default {DEFAULT_CHUNK_SIZE}; "
+                   f"{MODEL_CHUNK_SIZE['exact']} for the exact model)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from the chunks saved beside --out")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -537,11 +595,23 @@ def build_parser():
     p.add_argument("observations", help="TLE history (.tle/.txt) or CSV (epoch, e, hp_km)")
     p.add_argument("--scenario", help="built-in name or TOML path: start values, r1, Cx, solver "
                    "(default: r1 at the first perigee, start from the closed forms)")
-    p.add_argument("--params", default="atmosphere.H_km,vehicle.eps", metavar="KEY,KEY",
-                   help="scenario keys to fit (default atmosphere.H_km,vehicle.eps)")
+    p.add_argument("--params", default=None, metavar="KEY,KEY",
+                   help="scenario keys to fit (default atmosphere.H_km,vehicle.eps; with "
+                   "--density-history and --scenario vehicle.eps, H the scenario's)")
     p.add_argument("--model", default="averaged", choices=("averaged", "laplace", "exact"))
-    p.add_argument("--plot", metavar="FILE.png", help="draw observed against fitted decay")
+    p.add_argument("--plot", metavar="FILE.png", help="draw observed against fitted decay "
+                   "(and the density history beside the 81-day F10.7)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--density-history", action="store_true",
+                   help="also fit a smooth density factor in time (a spline of ln factor, mean "
+                   "zero) and report it beside the 81-day mean F10.7")
+    p.add_argument("--knots", type=_knots, metavar="N",
+                   help="knots of the density history, evenly spaced over the observations "
+                   "(>= 2; default one a year, at least 2)")
+    p.add_argument("--smoothing", type=_nonnegative_float, metavar="LAMBDA",
+                   help="weight of the roughness penalty LAMBDA * integral of s''(t)^2 dt, t in "
+                   "years (>= 0; default: a prior of a solar cycle's roughness, "
+                   "satdrag_jax.fit.default_smoothing, 50 for 26 knots over 25 years)")
     p.set_defaults(func=_cmd_fit)
     return parser
 

@@ -15,7 +15,9 @@ any function of it (the physical values, a predicted re-entry date) by the delta
 :func:`fit` is the model-facing fit built on it: a scenario's model (by default the averaged
 one) started from the first observation, compared with the observed eccentricity and perigee
 height at every epoch, the parameters (by default the scale height ``H_km`` and the density
-level ``eps``) adjusted, and the re-entry predicted; :func:`plot_fit` draws it.
+level ``eps``) adjusted, and the re-entry predicted; :func:`plot_fit` draws it. With
+``density_history`` it also fits a smooth density factor in time (a spline, regularised) and
+reports it beside the 81-day mean F10.7 (:class:`DensityHistory`).
 """
 
 from __future__ import annotations
@@ -32,12 +34,17 @@ import optax
 
 __all__ = [
     "DEFAULT_PARAMS",
+    "DENSITY_KNOTS_PER_YEAR",
+    "DENSITY_SIGMA_FLOOR",
+    "DENSITY_TOL",
     "METHODS",
     "REENTRY_ALTITUDE_KM",
     "DecayFit",
+    "DensityHistory",
     "FitResult",
     "LogTransform",
     "TimingResiduals",
+    "default_smoothing",
     "fit",
     "fit_scenario",
     "least_squares",
@@ -468,10 +475,46 @@ CURVE_POINTS = 200
 #: Passes of the per-quantity scale estimate (see :func:`fit`, ``sigma``), and the relative
 #: change of the scales at which they stop.
 SIGMA_PASSES = 8
+#: The same with a density history. A factor in time follows the eccentricity's decay to about
+#: the TLE noise, so the scale of e falls from the data's spread to its floor
+#: (:data:`DENSITY_SIGMA_FLOOR`), two to four times a pass: on Kosmos 482 from 6e-2 to 2e-5 in
+#: 6 to 10 passes. Each pass is warm-started: the passes are a continuation that tightens the
+#: fit gradually (started at the floor, Levenberg-Marquardt took 100 iterations from the
+#: constant factor and stalled at a higher cost).
+DENSITY_SIGMA_PASSES = 16
 SIGMA_RTOL = 1e-3
 #: Relative step (in the log-transformed parameters) of the central differences that carry
 #: the parameter covariance to the re-entry date (error ~ step^2 ~ 1e-8, far below need).
 _FD_STEP = 1e-4
+#: Knots of a density history per year of the observed span (``density_history=True``): one
+#: a year resolves an 11-year solar cycle (a knot every ~1/11 of it) while leaving the decay
+#: between sparse observations to the roughness penalty.
+DENSITY_KNOTS_PER_YEAR = 1.0
+#: The default roughness weight of a density history (``smoothing=None``) makes the penalty
+#: a prior whose expected roughness is a solar cycle's: ``ln`` density swinging by
+#: +-``SOLAR_CYCLE_LN_AMPLITUDE`` with a period of ``SOLAR_CYCLE_YEARS`` (a factor of 3.3 from
+#: minimum to maximum, about the change of the density near 200 km), whose ``integral of
+#: s''**2 dt`` is ``A**2 (2 pi / P)**4 / 2`` per year. The penalty ``c^T P c`` of a Gaussian
+#: prior of precision ``P`` has expectation ``rank(P) = K - 2``, so
+#: ``smoothing = (K - 2) / (span_years * that)``: 50 for 26 knots over 25 years.
+SOLAR_CYCLE_LN_AMPLITUDE = 0.6
+SOLAR_CYCLE_YEARS = 11.0
+#: Lower bounds of the estimated misfit scales in a density-history fit (``e``
+#: nondimensional, ``hp_km`` in km): the noise of TLE mean elements, measured as the scatter
+#: about a cubic in time over the Kosmos 482 arc of 2002-08-01 to 2002-09-29 (216 sets:
+#: 1.7e-5 in e, 0.15 km in perigee height). A density factor in time can follow the
+#: eccentricity at a few sparse epochs exactly; estimated from the misfit alone the scale of
+#: ``e`` would then fall towards zero and its weight swamp the roughness penalty.
+DENSITY_SIGMA_FLOOR = {"e": 2e-5, "hp_km": 0.15}
+#: :func:`least_squares` tolerance of a density-history fit. Its eccentricity scale is the
+#: TLE noise (:data:`DENSITY_SIGMA_FLOOR`), so the model's own integration error (the adaptive
+#: solver's ``averaged_rtol`` 1e-7 on e ~ 0.1-0.3: ~1e-3 of the scale per residual) leaves the
+#: cost unresolved far above 1e-10 relative, where Levenberg-Marquardt would stall ("no step
+#: lowers the cost"). At 1e-6 the Gauss-Newton step left is at most ``sqrt(1e-6 (m - n))``
+#: standard errors, 0.02 for Kosmos 482, and the fit stops by its step test; the knots agree
+#: with those of a stalled 1e-10 fit to 1e-3.
+DENSITY_TOL = 1e-6
+DAYS_PER_YEAR = 365.25
 # Stop keys of a scenario, all replaced by the re-entry altitude in a fit.
 _STOP_KEYS = ("stop.e", "stop.perigee_altitude_km", "stop.days")
 
@@ -508,6 +551,8 @@ class DecayFit(NamedTuple):
             ``pred_hp_km`` of the prediction from the last observation to re-entry
             (``t_days`` from the first observation); ``fit_e``, ``fit_hp_km``: the model at
             the observation times. ``t_days`` in days, ``hp_km`` in km, ``e`` nondimensional.
+        density_history: the fitted density factor in time (:class:`DensityHistory`), or
+            ``None`` when not fitted.
     """
 
     params: dict
@@ -526,9 +571,11 @@ class DecayFit(NamedTuple):
     scenario: Any
     observations: Any
     curves: dict
+    density_history: DensityHistory | None = None
 
     def to_dict(self) -> dict:
-        """Plain, JSON-serialisable summary (the curves and the observations left out)."""
+        """Plain, JSON-serialisable summary (the curves and the observations left out;
+        ``density_history`` only when fitted)."""
         obs = self.observations
         epochs = None
         if obs.has_epochs:
@@ -550,6 +597,99 @@ class DecayFit(NamedTuple):
             "observations": {"source": obs.source, "count": int(obs.t_days.shape[0]),
                              "first_last_utc": epochs},
             "scenario": self.scenario.name,
+            **({} if self.density_history is None
+               else {"density_history": self.density_history.to_dict()}),
+        }
+
+
+class DensityHistory(NamedTuple):
+    """A density factor in time fitted to a decay (:func:`fit` with ``density_history``).
+
+    The factor multiplies the scenario's atmosphere at every height; its ``ln`` is the natural
+    cubic spline through ``log_factor`` at the knots, held to mean zero over the knots (the
+    mean level is the fitted ``eps``).
+
+    Attributes:
+        t_days: knot times, days since the first observation, ``(K,)``.
+        dates: knot dates, ISO 8601 UTC (``YYYY-MM-DD``), or ``None`` without absolute epochs.
+        log_factor: ``ln`` of the factor at the knots, ``(K,)``.
+        log_stderr: its 1-sigma uncertainty (Gauss-Newton, the penalty as a prior), ``(K,)``.
+        factor: ``exp(log_factor)``; stderr: its uncertainty, ``factor * log_stderr``.
+        smoothing: the roughness weight used (years^3 per unit of cost).
+        effective_parameters: ``tr(A^-1 J_d^T J_d)``: how many of the fit's variables the
+            data determine (the rest the penalty).
+        f107_81d: the 81-day mean F10.7 (sfu) at the knots from the packaged space-weather
+            file (``None`` without epochs or outside the file).
+        f107_observed: per knot, whether that flux is observed (the file's forecast begins
+            after 2023-05-15).
+        correlation_f107_81d: Pearson correlation of ``log_factor`` with ``ln F10.7a`` over
+            the knots with observed flux (``None`` with fewer than 3 of them).
+        slope_vs_log_f107_81d: the least-squares slope of ``log_factor`` on ``ln F10.7a`` over
+            the same knots (the factor's effective power of the flux).
+        intervals: ``(n, 2)`` start and end (days since the first observation) of the spans
+            between observations, each at least half a knot spacing (closer observations
+            merged): what the decay determines is the density integrated over each of them.
+        interval_log_factor, interval_log_f107_81d: ``ln`` of the mean factor and of the mean
+            F10.7a over each interval (``None`` without flux).
+        interval_observed: per interval, whether its flux is all observed.
+        correlation_f107_81d_intervals: Pearson correlation of the two over the intervals
+            whose flux is all observed (``None`` with fewer than 3): unlike the knots', it
+            does not depend on how the penalty fills a gap in the observations.
+        timing: the fitted model's :class:`TimingResiduals` (days).
+    """
+
+    t_days: np.ndarray
+    dates: list | None
+    log_factor: np.ndarray
+    log_stderr: np.ndarray
+    factor: np.ndarray
+    stderr: np.ndarray
+    smoothing: float
+    effective_parameters: float
+    f107_81d: np.ndarray | None
+    f107_observed: np.ndarray | None
+    correlation_f107_81d: float | None
+    slope_vs_log_f107_81d: float | None
+    intervals: np.ndarray | None = None
+    interval_log_factor: np.ndarray | None = None
+    interval_log_f107_81d: np.ndarray | None = None
+    interval_observed: np.ndarray | None = None
+    correlation_f107_81d_intervals: float | None = None
+    timing: Any = None
+
+    def to_dict(self) -> dict:
+        """Plain, JSON-serialisable form (the timing residuals as their rms and max, days)."""
+
+        def floats(a):
+            return None if a is None else [float(v) for v in np.asarray(a)]
+
+        tm = self.timing
+        return {
+            "knots": int(self.t_days.shape[0]),
+            "dates": self.dates,
+            "t_days": floats(self.t_days),
+            "factor": floats(self.factor),
+            "stderr": floats(self.stderr),
+            "log_factor": floats(self.log_factor),
+            "log_stderr": floats(self.log_stderr),
+            "smoothing": self.smoothing,
+            "effective_parameters": self.effective_parameters,
+            "f107_81d": floats(self.f107_81d),
+            "f107_observed": None if self.f107_observed is None
+            else [bool(v) for v in self.f107_observed],
+            "correlation_f107_81d": self.correlation_f107_81d,
+            "correlation_basis": "knots with observed F10.7a: ln factor against ln F10.7a",
+            "slope_vs_log_f107_81d": self.slope_vs_log_f107_81d,
+            "intervals_t_days": None if self.intervals is None
+            else [floats(row) for row in self.intervals],
+            "interval_log_factor": floats(self.interval_log_factor),
+            "interval_log_f107_81d": floats(self.interval_log_f107_81d),
+            "interval_observed": None if self.interval_observed is None
+            else [bool(v) for v in self.interval_observed],
+            "correlation_f107_81d_intervals": self.correlation_f107_81d_intervals,
+            "timing_rms_days": None if tm is None else _finite_or_none(tm.rms_days),
+            "timing_rms_equal_days": None if tm is None else _finite_or_none(tm.rms_equal_days),
+            "timing_max_abs_days": None if tm is None else _finite_or_none(tm.max_abs_days),
         }
 
 
@@ -564,7 +704,9 @@ def fit(
     epoch_weights: str = "span",
     reentry_altitude_km: float = REENTRY_ALTITUDE_KM,
     max_iter: int = 100,
-    tol: float = 1e-10,
+    tol: float | None = None,
+    density_history: bool | int = False,
+    smoothing: float | None = None,
 ) -> DecayFit:
     """Fit scenario parameters to an observed decay of eccentricity and perigee height.
 
@@ -615,6 +757,33 @@ def fit(
     perigee falls to ``reentry_altitude_km``; the date's uncertainty is the parameter covariance carried
     through by the delta method (central differences of the compiled model).
 
+    Density history (``density_history``): the scenario's atmosphere is multiplied by a
+    smooth factor of time, ``exp(s(t))`` (:class:`~satdrag_jax.atmosphere.FactorHistory`):
+    ``s`` the natural cubic spline through K values at knots evenly spaced from the first
+    observation to the last (``True``: :data:`DENSITY_KNOTS_PER_YEAR` per year of the span,
+    at least 2; an integer: that many), fitted with ``params``. A factor that is the same at
+    every height changes the speed of the decay and not its path in (e, perigee), so it is
+    determined by the timing of the observations, and ``params`` by the path (``H_km``) and
+    the mean level (``eps``): the knot values are held to mean zero (``eps`` carries the
+    level; they are fitted as K - 1 coordinates of an orthonormal mean-free basis). The
+    roughness penalty ``smoothing * integral of s''(t)**2 dt`` (``t`` in years), added to the
+    cost as the rows ``sqrt(smoothing) D2 ln_factor / dt**1.5`` (``D2`` the second
+    differences, ``dt`` the knot spacing in years: a Riemann sum of the integral, so the
+    weight does not depend on K), stands against the weighted data cost (about 1 per
+    observation and quantity at the solution). It is a Gaussian prior on ``s``: the default
+    (:func:`default_smoothing`) expects the roughness of a solar cycle, ``ln`` density
+    swinging by +-0.6 in 11 years. Where the observations are dense the data decide and the
+    weight hardly matters (on Kosmos 482 the fitted curve is the same for 1 and 50 where the
+    TLEs are); where they leave a gap, only the decay across it is known, the penalty shapes
+    ``s`` (the least-curvature curve that keeps that decay) and the stderr there is the
+    prior's. The misfit scales (``sigma``, estimated as above) are not taken below
+    :data:`DENSITY_SIGMA_FLOOR`, the TLE noise, and may take up to
+    :data:`DENSITY_SIGMA_PASSES` passes. After the last observation the factor is held at
+    its end value (for the prediction).
+    The report (:class:`DensityHistory`) has the factor at the knots with stderr, the
+    correlation of ``ln`` factor with the log of the 81-day mean F10.7 at the knots, and the
+    timing residuals (:func:`timing_residuals`).
+
     Args:
         observations: :class:`~satdrag_jax.observations.Observations` or a path to a TLE or
             CSV file (:func:`~satdrag_jax.observations.load_observations`).
@@ -633,14 +802,21 @@ def fit(
             ``hp_km`` in km); ``None`` estimates them (above).
         epoch_weights: ``"span"`` or ``"equal"`` (above).
         reentry_altitude_km: perigee altitude of re-entry, km (:data:`REENTRY_ALTITUDE_KM`).
-        max_iter, tol: of each :func:`least_squares` pass.
+        max_iter, tol: of each :func:`least_squares` pass (``tol=None``: 1e-10, or
+            :data:`DENSITY_TOL` with a density history).
+        density_history: ``False`` (none), ``True`` (the default number of knots) or the
+            number of knots K (at least 2): fit a density factor in time (above).
+        smoothing: the roughness weight (above), ``>= 0`` (0: no penalty; then knots in a
+            gap of the observations are not determined), in years^3 per unit of cost;
+            ``None``: :func:`default_smoothing`.
 
     Returns:
-        :class:`DecayFit`.
+        :class:`DecayFit` (``density_history`` set when fitted).
 
     Raises:
-        ScenarioError: bad keys, model, weights, start values or scales; too few
-            observations (``2 n_obs <= len(params)``); a ``reentry_altitude_km`` not below
+        ScenarioError: bad keys, model, weights, start values, scales, knots or smoothing;
+            too few observations (``2 n_obs <=`` the number of fitted variables); observations
+            without a time span for a density history; a ``reentry_altitude_km`` not below
             the lowest observed perigee; a scenario that does not load.
         ObservationError: (a ``ValueError``) for an unreadable observation file.
         RuntimeError: if float64 is not enabled (``jax_enable_x64``).
@@ -666,10 +842,21 @@ def fit(
             f"epoch_weights = {epoch_weights!r}: must be one of " + ", ".join(EPOCH_WEIGHTS)
         )
     n_obs = obs.t_days.shape[0]
-    if 2 * n_obs <= len(keys):
+    knots = _density_knots(density_history, obs)
+    if tol is None:
+        tol = DENSITY_TOL if knots else 1e-10
+    if knots and smoothing is None:
+        smoothing = default_smoothing(knots, float(obs.t_days[-1]))
+    if knots and not (isinstance(smoothing, (int, float, np.floating, np.integer))
+                      and not isinstance(smoothing, bool) and 0.0 <= float(smoothing) < np.inf):
+        raise ScenarioError(f"smoothing = {smoothing!r}: must be a number >= 0 (finite)")
+    n_keys = len(keys)
+    n_x = n_keys + max(knots - 1, 0)
+    if 2 * n_obs <= n_x:
+        extra = f" and {knots} knots" if knots else ""
         raise ScenarioError(
             f"{obs.source}: {n_obs} observation(s) give {2 * n_obs} residuals for "
-            f"{len(keys)} parameters: too few to fit"
+            f"{len(keys)} parameters{extra}: too few to fit"
         )
     if not (float(reentry_altitude_km) < float(np.min(obs.hp_km))):
         raise ScenarioError(
@@ -702,43 +889,53 @@ def fit(
 
     w = _epoch_weights(obs.t_days, epoch_weights)
     fixed_sigma = sigma is not None
+    floor = np.array([DENSITY_SIGMA_FLOOR[q] if knots else 0.0 for q in OBSERVED])
     sig = _check_sigma(sigma) if fixed_sigma else _spread(obs, w)
     values_j = {k: jnp.asarray(v) for k, v in values.items()}
     t_hours = jnp.asarray(obs.t_days * 24.0)
-    residual = _residual_fn(config, model, keys)
+    residual = _residual_fn(config, model, keys, knots)
+    history_args = ()
+    if knots:
+        dt_h = float(obs.t_days[-1]) * 24.0 / (knots - 1)
+        basis = _mean_free_basis(knots)
+        penalty = _roughness_rows(knots, dt_h / (24.0 * DAYS_PER_YEAR), float(smoothing))
+        history_args = (jnp.asarray(basis), jnp.asarray(0.0), jnp.asarray(dt_h),
+                        jnp.asarray(penalty))
 
     def solve(x0, s):
         sw = jnp.sqrt(jnp.asarray(w))
         args = (values_j, jnp.asarray(value0), jnp.asarray(is_log), t_hours,
-                jnp.asarray(obs.e), jnp.asarray(obs.hp_km), sw / s[0], sw / s[1])
+                jnp.asarray(obs.e), jnp.asarray(obs.hp_km), sw / s[0], sw / s[1], *history_args)
         return least_squares(residual, x0, args=args, max_iter=max_iter, tol=tol)
 
-    x = jnp.zeros(len(keys))
+    x = jnp.zeros(n_x)
     iterations = 0
     settled = True  # whether the misfit scales stopped changing (fixed sigma: nothing to settle)
-    for _ in range(1 if fixed_sigma else SIGMA_PASSES):
+    passes = 1 if fixed_sigma else (DENSITY_SIGMA_PASSES if knots else SIGMA_PASSES)
+    for _ in range(passes):
         res = solve(x, sig)
         iterations += res.iterations
         x = res.x
-        misfit = _misfit(res.residual, sig, w, n_obs)
+        misfit = _misfit(res.residual[: 2 * n_obs], sig, w, n_obs)
         rms = np.sqrt(np.sum(w[None, :] * misfit**2, axis=1) / np.sum(w))
         if fixed_sigma or not np.all(np.isfinite(rms)) or np.any(rms == 0.0):
             break
-        change = np.max(np.abs(rms / sig - 1.0))
-        sig = rms
+        new = np.maximum(rms, floor)
+        change = np.max(np.abs(new / sig - 1.0))
+        sig = new
         settled = change < SIGMA_RTOL
         if settled:
             break
     message = res.message
     # A pass that ended early (a zero or non-finite misfit) leaves the scales as they are.
     if not settled:
-        message += f"; the misfit scales had not settled after {SIGMA_PASSES} passes"
+        message += f"; the misfit scales had not settled after {passes} passes"
 
     xv = np.asarray(x)
-    cov_x = _weighted_covariance(res, np.tile(w, 2))
-    fitted = _to_value(xv, value0, is_log)
+    cov_x, n_eff = _weighted_covariance(res, np.tile(w, 2))
+    fitted = _to_value(xv[:n_keys], value0, is_log)
     jac_v = np.where(is_log, fitted, np.where(value0 != 0.0, np.abs(value0), 1.0))
-    cov_v = jac_v[:, None] * cov_x * jac_v[None, :]
+    cov_v = jac_v[:, None] * cov_x[:n_keys, :n_keys] * jac_v[None, :]
     err = np.sqrt(np.diag(cov_v))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov_v / (err[:, None] * err[None, :])
@@ -748,7 +945,12 @@ def fit(
     model_fn = _curve_fn(config, model)
     n_curve = max(CURVE_POINTS, n_obs)
     grid_h = np.linspace(0.0, obs.t_days[-1] * 24.0, n_curve)
-    _, _, e_c, hp_c = _call(model_fn, values, keys, fitted, grid_h)
+    t_last_h = float(obs.t_days[-1]) * 24.0
+
+    def factor(xx, t0_h=0.0):  # the density factor of fit variables xx (knots from t0_h)
+        return (basis @ np.asarray(xx)[n_keys:], t0_h, dt_h) if knots else None
+
+    _, _, e_c, hp_c = _call(model_fn, values, keys, fitted, grid_h, factor(xv))
     e_c, hp_c = e_c[:-1], hp_c[:-1]
     fit_e = obs.e + misfit[0]
     fit_hp = obs.hp_km + misfit[1]
@@ -759,16 +961,17 @@ def fit(
                                                       + float(obs.t_days[-1]))
 
     def t_reentry(xx):
-        t, status, _, _ = _call(model_fn, pred_values, keys, _to_value(xx, value0, is_log), grid_h)
+        t, status, _, _ = _call(model_fn, pred_values, keys, _to_value(xx[:n_keys], value0, is_log),
+                                grid_h, factor(xx, -t_last_h))
         return t if status == _STOPPED_STATUS else np.nan
 
     t_re_h = t_reentry(xv)
     t_re_err_h = np.nan
     pred = {"pred_t_days": np.array([]), "pred_e": np.array([]), "pred_hp_km": np.array([])}
     if np.isfinite(t_re_h):
-        g = np.empty(len(keys))
-        for j in range(len(keys)):
-            step = np.zeros(len(keys))
+        g = np.empty(n_x)
+        for j in range(n_x):
+            step = np.zeros(n_x)
             step[j] = _FD_STEP
             g[j] = (t_reentry(xv + step) - t_reentry(xv - step)) / (2.0 * _FD_STEP)
         t_re_err_h = float(np.sqrt(g @ cov_x @ g))
@@ -776,7 +979,7 @@ def fit(
         # the solver's steps differ and the event root moves by ~ its tolerance, so a sample
         # may fall after the stop of this run: it is NaN and left out.
         pred_h = np.linspace(0.0, t_re_h * (1.0 - 1e-6), n_curve)
-        _, _, pe, php = _call(model_fn, pred_values, keys, fitted, pred_h)
+        _, _, pe, php = _call(model_fn, pred_values, keys, fitted, pred_h, factor(xv, -t_last_h))
         pred_h = np.append(pred_h, t_re_h)
         keep = np.isfinite(pe)
         pred_h, pe, php = pred_h[keep], pe[keep], php[keep]
@@ -793,6 +996,13 @@ def fit(
         reentry_utc = str(np.datetime_as_string(when, unit="D"))
     curves = {"t_days": grid_h / 24.0, "e": e_c, "hp_km": hp_c, "fit_e": fit_e,
               "fit_hp_km": fit_hp, **pred}
+    history = None
+    if knots:
+        history = _density_report(obs, xv[n_keys:], cov_x[n_keys:, n_keys:], basis, dt_h,
+                                  float(smoothing), n_eff)
+        timing = timing_residuals(fitted_sc, obs, model, epoch_weights=epoch_weights,
+                                  density_history=history)
+        history = history._replace(timing=timing)
     return DecayFit(
         params={k: float(v) for k, v in zip(keys, fitted)},
         stderr={k: float(v) for k, v in zip(keys, err)},
@@ -810,6 +1020,7 @@ def fit(
         scenario=fitted_sc,
         observations=obs,
         curves=curves,
+        density_history=history,
     )
 
 
@@ -836,7 +1047,8 @@ class TimingResiduals(NamedTuple):
 
 
 def timing_residuals(scenario: Any, observations: Any, model: str = "averaged", *,
-                     points: int | None = None, epoch_weights: str = "span") -> TimingResiduals:
+                     points: int | None = None, epoch_weights: str = "span",
+                     density_history: DensityHistory | None = None) -> TimingResiduals:
     """The timing residuals of a decay: model time at each observed ``e`` minus its time.
 
     A misfit in ``e`` at a fixed time depends on how fast ``e`` falls there; the misfit in
@@ -860,6 +1072,8 @@ def timing_residuals(scenario: Any, observations: Any, model: str = "averaged", 
         model: ``"averaged"``, ``"laplace"`` or ``"exact"``.
         points: samples of the model's run.
         epoch_weights: weights of ``rms_days``, ``"span"`` or ``"equal"`` (see :func:`fit`).
+        density_history: a fitted density factor in time (``DecayFit.density_history``) that
+            multiplies the scenario's atmosphere, or ``None``.
 
     Returns:
         :class:`TimingResiduals` (days).
@@ -884,9 +1098,13 @@ def timing_residuals(scenario: Any, observations: Any, model: str = "averaged", 
     config, values = split(sc)
     model_fn = _curve_fn(config, model)
     n = int(points) if points is not None else max(CURVE_POINTS, obs.t_days.shape[0])
-    t_end, _, _, _ = _call(model_fn, values, (), [], np.linspace(0.0, 1.0, n))
+    factor = None
+    if density_history is not None:
+        kt = np.asarray(density_history.t_days) * 24.0
+        factor = (density_history.log_factor, kt[0], kt[1] - kt[0])
+    t_end, _, _, _ = _call(model_fn, values, (), [], np.linspace(0.0, 1.0, n), factor)
     grid_h = np.linspace(0.0, t_end * (1.0 - 1e-9), n)
-    _, _, e, _ = _call(model_fn, values, (), [], grid_h)
+    _, _, e, _ = _call(model_fn, values, (), [], grid_h, factor)
     t = np.append(grid_h, t_end) / 24.0
     ok = np.isfinite(e)
     t, e = t[ok], e[ok]
@@ -1004,6 +1222,144 @@ def _to_value(x, value0, is_log):
     return jnp.where(is_log, value0 * jnp.exp(x), value0 + span * x)
 
 
+def default_smoothing(knots: int, span_days: float) -> float:
+    """The default roughness weight of a density history: a prior of a solar cycle's roughness.
+
+    ``(knots - 2) / (span_years * A**2 (2 pi / P)**4 / 2)`` with ``A =``
+    :data:`SOLAR_CYCLE_LN_AMPLITUDE`, ``P =`` :data:`SOLAR_CYCLE_YEARS` (see there).
+
+    Args:
+        knots: the number of knots K (>= 2).
+        span_days: the span of the knots, days (> 0).
+
+    Returns:
+        ``smoothing`` in years^3 per unit of cost (0 for two knots: no penalty rows).
+    """
+    per_year = 0.5 * SOLAR_CYCLE_LN_AMPLITUDE**2 * (2.0 * np.pi / SOLAR_CYCLE_YEARS) ** 4
+    return max(knots - 2, 0) / (span_days / DAYS_PER_YEAR * per_year)
+
+
+def _density_knots(density_history, obs) -> int:
+    """The number of knots K of a density history (0: none), validated."""
+    from .scenario import ScenarioError
+
+    if density_history is None or density_history is False:
+        return 0
+    span = float(obs.t_days[-1])
+    if not span > 0.0:
+        raise ScenarioError(f"{obs.source}: density_history needs observations spanning a "
+                            "time; all are at one epoch")
+    if density_history is True:
+        return max(2, round(span / DAYS_PER_YEAR * DENSITY_KNOTS_PER_YEAR) + 1)
+    if not isinstance(density_history, (int, np.integer)) or density_history < 2:
+        raise ScenarioError(f"density_history = {density_history!r}: give True or a number of "
+                            "knots, a whole number >= 2")
+    return int(density_history)
+
+
+def _mean_free_basis(k: int) -> np.ndarray:
+    """``(k, k - 1)`` orthonormal columns orthogonal to the ones (Helmert's contrasts)."""
+    out = np.zeros((k, k - 1))
+    for j in range(1, k):
+        out[:j, j - 1] = 1.0
+        out[j, j - 1] = -float(j)
+        out[:, j - 1] /= np.sqrt(j * (j + 1.0))
+    return out
+
+
+def _roughness_rows(k: int, dt_years: float, smoothing: float) -> np.ndarray:
+    """``(k - 2, k)`` rows ``R`` with ``|R c|^2 = smoothing * sum dt (D2 c / dt^2)^2``.
+
+    The Riemann sum of ``smoothing * integral of s''(t)^2 dt`` for knot values ``c`` spaced
+    ``dt`` years (``s''`` by second differences), so it does not depend on ``k``.
+    """
+    rows = np.zeros((max(k - 2, 0), k))
+    for i in range(k - 2):
+        rows[i, i:i + 3] = (1.0, -2.0, 1.0)
+    return rows * (np.sqrt(smoothing) * dt_years**-1.5)
+
+
+def _f107_81d(obs, t_days):
+    """The 81-day mean F10.7 (sfu) at ``t_days`` after the first epoch, and whether observed.
+
+    From :func:`satdrag_jax.atmosphere.flux_history` (linear between day centres); ``(None,
+    None)`` without absolute epochs or where the file does not reach.
+    """
+    from .atmosphere import _space_weather, flux_history
+
+    if not obs.has_epochs:
+        return None, None
+    day0 = obs.epoch[0].astype("datetime64[D]")
+    offset = float((obs.epoch[0] - day0) / np.timedelta64(86400, "s"))
+    try:
+        flux = flux_history(str(day0))
+    except ValueError:
+        return None, None
+    x = offset + np.asarray(t_days) - 0.5  # day j's value holds at its centre, j + 0.5
+    if x[-1] > flux.shape[0] - 1:
+        return None, None
+    dates, rows = _space_weather()
+    last_obs = max(d for d, r in zip(dates, rows) if r["type"] == "OBS")
+    when = obs.epoch[0] + (np.asarray(t_days) * 86400e6).astype("timedelta64[us]")
+    observed = when < np.datetime64(last_obs) + np.timedelta64(1, "D")
+    return np.interp(x, np.arange(flux.shape[0]), flux), observed
+
+
+def _density_report(obs, z, cov_z, basis, dt_h, smoothing, n_eff) -> DensityHistory:
+    """The :class:`DensityHistory` of fitted coordinates ``z`` (covariance ``cov_z``)."""
+    k = basis.shape[0]
+    c = basis @ z
+    err = np.sqrt(np.maximum(np.diag(basis @ cov_z @ basis.T), 0.0))
+    t = np.arange(k) * dt_h / 24.0
+    t[-1] = float(obs.t_days[-1])
+    dates = None
+    if obs.has_epochs:
+        when = obs.epoch[0] + (t * 86400e6).astype("timedelta64[us]")
+        dates = [str(np.datetime_as_string(d, unit="D")) for d in when]
+    flux, observed = _f107_81d(obs, t)
+    corr = slope = None
+    if flux is not None and int(np.sum(observed)) >= 3:
+        u, y = np.log(flux[observed]), c[observed]
+        if np.std(u) > 0.0 and np.std(y) > 0.0:
+            corr = float(np.corrcoef(u, y)[0, 1])
+            slope = float(np.polyfit(u, y, 1)[0])
+    return DensityHistory(t, dates, c, err, np.exp(c), np.exp(c) * err, smoothing, n_eff, flux,
+                          observed, corr, slope, *_interval_means(obs, c, dt_h / 24.0))
+
+
+def _interval_means(obs, c, dt_days):
+    """Spans between observations (at least ``dt_days / 2``), the factor's and F10.7a's ``ln``
+    mean over each (daily), whether each span's flux is observed, and the Pearson correlation
+    over those that are."""
+    import itertools
+
+    from .atmosphere import FactorHistory
+
+    last = float(obs.t_days[-1])
+    ends = [0.0]
+    for t in obs.t_days[1:]:
+        if t - ends[-1] >= 0.5 * dt_days:
+            ends.append(float(t))
+    if ends[-1] != last:  # a short last span joins the one before
+        ends[-1:] = [last] if len(ends) > 1 else [0.0, last]
+    intervals = np.array(list(itertools.pairwise(ends)))
+    step = min(1.0, dt_days / 10.0)  # days, or finer for short knot spacings
+    days = np.arange(0.0, last, step) + 0.5 * step
+    law = FactorHistory(None, jnp.asarray(c), 0.0, dt_days)
+    factor = np.exp(np.asarray(jax.vmap(law.log_factor)(jnp.asarray(days))))
+    ln_f = np.array([np.log(np.mean(factor[(days >= a) & (days < b)])) for a, b in intervals])
+    flux, observed = _f107_81d(obs, days)
+    if flux is None:
+        return intervals, ln_f, None, None, None
+    inside = [(days >= a) & (days < b) for a, b in intervals]
+    ln_flux = np.array([np.log(np.mean(flux[m])) for m in inside])
+    ok = np.array([bool(np.all(observed[m])) for m in inside])
+    corr = None
+    if int(np.sum(ok)) >= 3 and np.std(ln_f[ok]) > 0.0 and np.std(ln_flux[ok]) > 0.0:
+        corr = float(np.corrcoef(ln_f[ok], ln_flux[ok])[0, 1])
+    return intervals, ln_f, ln_flux, ok, corr
+
+
 def _epoch_weights(t_days: np.ndarray, how: str) -> np.ndarray:
     """Per-epoch weights, mean 1: equal, or the time each observation stands for."""
     n = t_days.shape[0]
@@ -1036,7 +1392,7 @@ def _check_sigma(sigma: dict) -> np.ndarray:
     return out
 
 
-def _weighted_covariance(res: FitResult, w: np.ndarray) -> np.ndarray:
+def _weighted_covariance(res: FitResult, w: np.ndarray) -> tuple[np.ndarray, float]:
     """Covariance of the fit variables for residuals ``r_i = sqrt(w_i) u_i / sigma``.
 
     With independent misfits ``u_i`` of one variance per quantity, the estimate of a
@@ -1044,15 +1400,28 @@ def _weighted_covariance(res: FitResult, w: np.ndarray) -> np.ndarray:
     Gauss-Newton curvature, ``B = J^T diag(w) J``, ``s^2 = sum(r_i^2 / w_i) / (m - n)`` the
     variance of ``u / sigma``. Equal weights give ``B = A`` and the least-squares covariance
     ``s^2 A^-1`` itself. ``A^-1`` is taken from :func:`least_squares` (its SVD).
+
+    Residual rows beyond ``len(w)`` are a penalty (the density history's roughness, ``J_p``):
+    it is treated as a Gaussian prior, so it enters ``A`` and ``B`` as ``J_p^T J_p`` (with
+    equal weights the covariance is the posterior ``s^2 A^-1``, which includes the
+    uncertainty that the smoothing itself leaves, Wahba 1983), and ``n`` in ``s^2`` is the
+    effective number of parameters ``tr(A^-1 J_d^T J_d)`` of the data rows ``J_d``.
+
+    Returns:
+        ``(covariance, effective number of parameters)``.
     """
     r = np.asarray(res.residual)
     jac = np.asarray(res.jacobian)
     m, n = jac.shape
+    md = w.shape[0]
     cov_ls = np.asarray(res.covariance)
     s2_ls = float(np.sum(r**2)) / (m - n)
     a_inv = cov_ls / s2_ls
-    s2 = float(np.sum(r**2 / w)) / (m - n)
-    return s2 * a_inv @ (jac.T @ (w[:, None] * jac)) @ a_inv
+    jd, jp = jac[:md], jac[md:]
+    n_eff = float(np.trace(a_inv @ (jd.T @ jd))) if m > md else float(n)
+    s2 = float(np.sum(r[:md] ** 2 / w)) / (md - n_eff)
+    b = jd.T @ (w[:, None] * jd) + jp.T @ jp
+    return s2 * a_inv @ b @ a_inv, n_eff
 
 
 def _misfit(r, sig, w, n):
@@ -1063,22 +1432,32 @@ def _misfit(r, sig, w, n):
         return np.where(sw > 0.0, r * sig[:, None] / np.where(sw > 0.0, sw, 1.0), np.nan)
 
 
-def _model_at(values, config, model, t_hours):
+def _model_at(values, config, model, t_hours, factor=None):
     """A :class:`~satdrag_jax.models.Result` with ``e``, ``hp_km`` sampled at ``t_hours``.
 
     Traced in every value and in the times (unlike :func:`satdrag_jax.models.as_function`,
     which bakes them in), so one compilation serves every data set of the same length and
     every start; differentiated in forward mode directly (the stop event by the implicit-
-    function theorem, inside the integrator).
+    function theorem, inside the integrator). ``factor``: ``None``, or a density factor in
+    time ``(ln_factor (K,), t0_hours, dt_hours)`` multiplying the scenario's atmosphere
+    (:class:`~satdrag_jax.atmosphere.FactorHistory`, knots ``t0 + k dt`` in hours from the
+    start of the run).
     """
     from . import models
+    from .atmosphere import FactorHistory
     from .constants import hours_to_tau
+    from .params import build
 
+    prm = build(values, config)
+    r1 = values["atmosphere.r1_km"]
+    if factor is not None:
+        ln_factor, t0_h, dt_h = factor
+        prm = prm._replace(atmosphere=FactorHistory(prm.atmosphere, ln_factor, hours_to_tau(t0_h, r1),
+                                                    hours_to_tau(dt_h, r1)))
     if model == "exact":
-        out = models._solve(values, config, model, config.max_revolutions)
+        out = models._solve_built(prm, config, model, config.max_revolutions)
         return out._replace(history=models._interpolate_history(out.history, t_hours))
-    tau = hours_to_tau(t_hours, values["atmosphere.r1_km"])
-    return models._solve(values, config, model, 0, tau)
+    return models._solve_built(prm, config, model, 0, hours_to_tau(t_hours, r1))
 
 
 def _observed(out):
@@ -1089,11 +1468,15 @@ def _observed(out):
 
 
 @functools.lru_cache(maxsize=16)
-def _residual_fn(config, model: str, keys: tuple[str, ...]) -> Callable:
+def _residual_fn(config, model: str, keys: tuple[str, ...], knots: int = 0) -> Callable:
     """The weighted residual of :func:`fit`, one function object per static configuration
     (so :func:`least_squares` compiles it once per configuration and data length).
 
-    ``residual(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh)``. Its derivative
+    ``residual(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh)``; with a density
+    history (``knots`` K > 0) also ``basis, t0_hours, dt_hours, penalty``: ``x`` is then the
+    ``keys``' variables followed by K - 1 coordinates ``z`` of the knot values
+    ``ln_factor = basis @ z`` (``basis`` (K, K - 1), orthonormal, of mean zero), and the
+    residual ends with the K - 2 penalty rows ``penalty @ ln_factor``. Its derivative
     is taken in ``x`` only (the data are never differentiated): a ``custom_jvp`` whose rule is
     one jitted value-and-Jacobian, so the Levenberg-Marquardt solver, which linearises at two
     places (the start and each trial step), traces the model's forward-mode derivative once
@@ -1102,13 +1485,20 @@ def _residual_fn(config, model: str, keys: tuple[str, ...]) -> Callable:
     left.
     """
 
-    def raw(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh):
+    n_keys = len(keys)
+
+    def raw(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh, *history):
         vals = dict(values)
-        fitted = _to_value(x, value0, is_log)
+        fitted = _to_value(x[:n_keys], value0, is_log)
         for j, k in enumerate(keys):
             vals[k] = fitted[j]
-        e_m, hp_m = _observed(_model_at(vals, config, model, t_hours))
-        return jnp.concatenate([we * (e_m - e_obs), wh * (hp_m - hp_obs)])
+        factor, rows = None, []
+        if knots:
+            basis, t0_h, dt_h, penalty = history
+            ln_factor = basis @ x[n_keys:]
+            factor, rows = (ln_factor, t0_h, dt_h), [penalty @ ln_factor]
+        e_m, hp_m = _observed(_model_at(vals, config, model, t_hours, factor))
+        return jnp.concatenate([we * (e_m - e_obs), wh * (hp_m - hp_obs), *rows])
 
     @jax.jit
     def value_and_jac(x, *data):
@@ -1129,11 +1519,12 @@ def _residual_fn(config, model: str, keys: tuple[str, ...]) -> Callable:
 
 @functools.lru_cache(maxsize=16)
 def _curve_fn(config, model: str) -> Callable:
-    """Jitted ``(values, t_hours) -> (t_end_hours, status, e, hp_km)``: the primal model,
-    ``e`` and ``hp_km`` at ``t_hours`` followed by their values at the end of the run."""
+    """Jitted ``(values, t_hours, factor=None) -> (t_end_hours, status, e, hp_km)``: the
+    primal model, ``e`` and ``hp_km`` at ``t_hours`` followed by their values at the end of
+    the run (``factor``: a density factor in time, as for :func:`_model_at`)."""
 
-    def run(values, t_hours):
-        out = _model_at(values, config, model, t_hours)
+    def run(values, t_hours, factor=None):
+        out = _model_at(values, config, model, t_hours, factor)
         e = jnp.append(out.history["e"], out.e)
         hp = jnp.append(out.history["hp_km"], out.hp_km)
         return out.t_hours, out.status, e, hp
@@ -1141,11 +1532,13 @@ def _curve_fn(config, model: str) -> Callable:
     return jax.jit(run)
 
 
-def _call(fn, values, keys, fitted, t_hours):
+def _call(fn, values, keys, fitted, t_hours, factor=None):
     vals = {k: jnp.asarray(v) for k, v in values.items()}
     for k, v in zip(keys, np.asarray(fitted)):
         vals[k] = jnp.asarray(v)
-    t, status, e, hp = fn(vals, jnp.asarray(t_hours))
+    if factor is not None:
+        factor = tuple(jnp.asarray(v, dtype=jnp.float64) for v in factor)
+    t, status, e, hp = fn(vals, jnp.asarray(t_hours), factor)
     return float(t), int(status), np.asarray(e), np.asarray(hp)  # samples, then the end
 
 
@@ -1162,7 +1555,9 @@ def plot_fit(result: DecayFit, path: str) -> None:
     Needs matplotlib (imported here, with the non-interactive Agg backend). Observations as
     points, the fitted trajectory as a line, the prediction from the last observation to
     re-entry dashed. Time axis in UTC (or days from the first observation), perigee height in
-    km.
+    km. With a density history a third panel shows the fitted factor (the spline, and its
+    knots with 1-sigma bars) beside the 81-day mean F10.7 (right axis; the file's forecast
+    dashed).
 
     Args:
         result: a :class:`DecayFit`.
@@ -1184,8 +1579,9 @@ def plot_fit(result: DecayFit, path: str) -> None:
         def axis(days):
             return np.asarray(days)
 
-    fig = Figure(figsize=(8.0, 6.5))
-    axes = fig.subplots(2, 1, sharex=True)
+    dh = result.density_history
+    fig = Figure(figsize=(8.0, 6.5 if dh is None else 9.0))
+    axes = fig.subplots(2 if dh is None else 3, 1, sharex=True)
     for ax, q, label in ((axes[0], "e", "eccentricity"), (axes[1], "hp_km", "perigee height, km")):
         ax.plot(axis(obs.t_days), getattr(obs, q), ".", ms=4, color="k", label="observed")
         ax.plot(axis(c["t_days"]), c[q], "-", color="C0", label=f"fitted ({result.model})")
@@ -1202,6 +1598,45 @@ def plot_fit(result: DecayFit, path: str) -> None:
         title += f"{result.predicted_reentry_utc} ± {result.reentry_stderr_days:.0f} d"
     axes[0].set_title(title, fontsize=9)
     axes[0].legend(fontsize=8)
-    axes[1].set_xlabel("UTC" if obs.has_epochs else "days since the first observation")
+    if dh is not None:
+        _plot_density_history(axes[2], dh, obs, axis)
+    axes[-1].set_xlabel("UTC" if obs.has_epochs else "days since the first observation")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+def _plot_density_history(ax, dh: DensityHistory, obs, axis) -> None:
+    """The density factor over time, with the 81-day mean F10.7 on a second axis."""
+    from .atmosphere import FactorHistory
+
+    t = np.linspace(dh.t_days[0], dh.t_days[-1], 1200)
+    law = FactorHistory(None, jnp.asarray(dh.log_factor), dh.t_days[0], dh.t_days[1] - dh.t_days[0])
+    ax.plot(axis(t), np.exp(np.asarray(law.log_factor(jnp.asarray(t)))), "-", color="C2",
+            label="density factor (fitted)")
+    ax.errorbar(axis(dh.t_days), dh.factor, yerr=dh.stderr, fmt="o", ms=3, color="C2",
+                capsize=2, lw=0.8, label="knots, ±1σ")
+    ax.axhline(1.0, color="C2", lw=0.5, alpha=0.5)
+    ax.set_ylabel("density factor", color="C2")
+    ax.grid(alpha=0.3)
+    ax.plot(axis(obs.t_days), np.full(obs.t_days.shape, 0.03), "|", ms=8, color="k",
+            transform=ax.get_xaxis_transform(), label="TLE epochs")
+    text = f"density history: {dh.t_days.shape[0]} knots, smoothing {dh.smoothing:.3g}"
+    if dh.correlation_f107_81d is not None:
+        text += (f"\ncorrelation of ln factor with ln F10.7a (observed flux): "
+                 f"{dh.correlation_f107_81d:+.3f} at the knots")
+    if dh.correlation_f107_81d_intervals is not None:
+        text += (f", {dh.correlation_f107_81d_intervals:+.3f} over the "
+                 f"{int(np.sum(dh.interval_observed))} spans between TLEs")
+    ax.set_title(text, fontsize=9)
+    handles, labels = ax.get_legend_handles_labels()
+    flux, observed = _f107_81d(obs, t)
+    if flux is not None:
+        twin = ax.twinx()
+        for mask, style, label in ((observed, "-", "81-day mean F10.7"),
+                                   (~observed, "--", "81-day mean F10.7 (forecast)")):
+            if np.any(mask):
+                twin.plot(axis(t[mask]), flux[mask], style, color="C1", lw=1.0, label=label)
+        twin.set_ylabel("F10.7a, sfu", color="C1")
+        h2, l2 = twin.get_legend_handles_labels()
+        handles, labels = handles + h2, labels + l2
+    ax.legend(handles, labels, fontsize=8, loc="upper center", ncol=2)

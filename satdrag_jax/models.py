@@ -297,7 +297,12 @@ def _solve(values: Mapping[str, Any], config: Config, model: str, history: int,
     number of samples evenly spaced over ``[0, sample_tau]`` (``sample_tau`` then a scalar end
     time); or ``sample_tau`` an array of sample times (tau).
     """
-    prm = build(values, config)
+    return _solve_built(build(values, config), config, model, history, sample_tau)
+
+
+def _solve_built(prm: Params, config: Config, model: str, history: int, sample_tau=None) -> Result:
+    """:func:`_solve` from built parameters (a caller may change them first: the fit wraps
+    the atmosphere in a density factor in time)."""
     if model == "exact":
         return _final_to_result(_prop.propagate(prm, config, history=history), prm)
     if model in ("averaged", "laplace"):
