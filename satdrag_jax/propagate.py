@@ -120,7 +120,13 @@ def _cutoff_angle(y, prm: Params):
 
 
 def _align(rates, L, y, target_theta, sigma_ref, args):
-    """Newton steps in ``L`` that put ``theta = L - sigma(L)`` on ``target_theta``."""
+    """Newton steps in ``L`` that put ``theta = L - sigma(L)`` on ``target_theta``.
+
+    A step is taken only where ``d theta / dL = 1 - d sigma / dL > 1/2`` (so it is at most
+    twice the residual): on a nearly circular orbit deep in the atmosphere drag can turn the
+    line of apsides about as fast as the longitude, the perigee crossing is then
+    ill-conditioned, and the Newton step (one RK4 step over it) ran off by revolutions.
+    """
 
     def body(_, c):
         L, y = c
@@ -129,7 +135,8 @@ def _align(rates, L, y, target_theta, sigma_ref, args):
         d = rates(L, y, args)
         e2 = y[K] ** 2 + y[Q] ** 2
         dsigma = (y[K] * d[Q] - y[Q] * d[K]) / jnp.where(e2 > 0.0, e2, 1.0)
-        dx = -resid / (1.0 - dsigma)
+        slope = 1.0 - dsigma
+        dx = jnp.where(slope > 0.5, -resid / jnp.where(slope > 0.5, slope, 1.0), 0.0)
         return L + dx, rk4_step(rates, L, y, dx, args)
 
     return lax.fori_loop(0, _ALIGN_ITERATIONS, body, (L, y))
@@ -223,9 +230,14 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
                                       *((c.guess[0], c.warm) if colloc else (None, None)), method=method)
         L1, y1 = s1.x, s1.y
         if controlled:
+            # The end moved onto the osculating perigee, unless the half was empty (the run
+            # starts after this perigee, which is behind it: no going back) or the Newton
+            # steps, which locate no stop, would carry the state past one (the second half,
+            # which does, then starts from here).
             L1a, y1a = _align(rates, L1, y1, TWO_PI * c.m, sigma, (f1, prm.atmosphere))
-            L1 = jnp.where(s1.hit, L1, L1a)
-            y1 = jnp.where(s1.hit, y1, y1a)
+            align1 = ~s1.hit & (L < Lp) & (event(y1a) > 0.0)
+            L1 = jnp.where(align1, L1a, L1)
+            y1 = jnp.where(align1, y1a, y1)
         x_b = jnp.maximum(Lp + theta_c, L1)
         f2 = forces(True)
         s2, crossed2, incr2 = segment(L1, x_b, y1, f2, locate,
@@ -234,9 +246,10 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
         if controlled:
             # On a full revolution the arc ends at apogee, where the control switches too.
             L2a, y2a = _align(rates, L2, y2, TWO_PI * c.m + jnp.pi, sigma, (f2, prm.atmosphere))
-            full = theta_c >= jnp.pi
-            L2 = jnp.where(full & ~s2.hit, L2a, L2)
-            y2 = jnp.where(full & ~s2.hit, y2a, y2)
+            # Not past a stop either (the next pass coasts to its arc and locates it there).
+            align2 = (theta_c >= jnp.pi) & ~s2.hit & (event(y2a) > 0.0)
+            L2 = jnp.where(align2, L2a, L2)
+            y2 = jnp.where(align2, y2a, y2)
 
         hit1 = s1.hit
         hit2 = ~hit1 & s2.hit

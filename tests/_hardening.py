@@ -77,6 +77,19 @@ VARY = {
 
 FAMILY = {"exact": "time", "averaged": "time", "laplace": "time", "analytic": "e"}
 
+#: Static configurations of the "time" family besides the base one (test_properties.py):
+#: ``(model, static overrides)``, each one more compiled batched function, so few, each
+#: covering several static choices at once (lift controls, atmospheres, solvers).
+VARIANTS = {
+    "rk4-raise-piecewise": ("exact", (("solver.method", "rk4"),
+                                      ("vehicle.control", "perigee-raise"),
+                                      ("atmosphere.model", "piecewise-exponential"))),
+    "adaptive-lower": ("exact", (("solver.method", "adaptive"),
+                                 ("vehicle.control", "perigee-lower"), ("vehicle.cn", 0.0))),
+    "averaged-raise-piecewise": ("averaged", (("vehicle.control", "perigee-raise"),
+                                              ("atmosphere.model", "piecewise-exponential"))),
+}
+
 FIELDS = ("status", "revolutions", "t_hours", "e", "p_km", "rp_km", "drp_km", "hp_km",
           "sigma_deg", "i_deg", "node_deg", "omega_deg", "lambda_p_min", "in_validity")
 
@@ -85,23 +98,40 @@ atexit.register(shutil.rmtree, _dir, ignore_errors=True)
 
 
 @functools.cache
-def base(family: str) -> sd.Scenario:
+def base(family: str, static: tuple = ()) -> sd.Scenario:
+    """The family's base scenario, with the static overrides ``static`` (pairs) if any."""
+    if static:
+        return base(family).replace(**dict(static))
     path = _dir / f"{family}.toml"
     path.write_text(_TEXT[family])
     return sd.load_scenario(path)
 
 
-def defaults(family: str) -> dict[str, float]:
-    v = base(family).values
-    return {k: float(v[k]) for k in VARY[family]}
+def varied(family: str, static: tuple = ()) -> tuple[str, ...]:
+    """The keys a batch varies: the family's, except that under a lift control the size of
+    the switched lift ``vehicle.c1`` varies in place of ``vehicle.cy`` (which must be 0), and
+    with the lateral force off (``vehicle.cn`` = 0 in ``static``) cn does not vary."""
+    s = dict(static)
+    keys = list(VARY[family])
+    if s.get("vehicle.control", "none") != "none":
+        keys[keys.index("vehicle.cy")] = "vehicle.c1"
+    if s.get("vehicle.cn", None) == 0.0:
+        keys.remove("vehicle.cn")
+    return tuple(keys)
 
 
-def run_members(model: str, members: list[dict]) -> dict[str, np.ndarray]:
+def defaults(family: str, static: tuple = ()) -> dict[str, float]:
+    v = base(family, static).values
+    return {k: float(v[k]) for k in varied(family, static)}
+
+
+def run_members(model: str, members: list[dict], static: tuple = ()) -> dict[str, np.ndarray]:
     """Every member (a dict of some of the family's keys; the rest take the base values)
     through the model's one batched function, :data:`N` at a time. Returns the result fields
-    as arrays, the inputs as ``"in:KEY"`` arrays, and ``status_name``."""
+    as arrays, the inputs as ``"in:KEY"`` arrays, and ``status_name``. ``static``: static
+    overrides of the base scenario (pairs; see :data:`VARIANTS` and :func:`varied`)."""
     family = FAMILY[model]
-    d = defaults(family)
+    d = defaults(family, static)
     for m in members:
         unknown = set(m) - set(d)
         assert not unknown, unknown
@@ -111,13 +141,13 @@ def run_members(model: str, members: list[dict]) -> dict[str, np.ndarray]:
     out: dict[str, list] = {f: [] for f in FIELDS}
     for s in range(0, len(rows), N):
         chunk = rows[s:s + N]
-        varying = {k: np.array([r[k] for r in chunk], dtype=np.float64) for k in VARY[family]}
-        res = sd.run_batch(base(family), varying, model=model)
+        varying = {k: np.array([r[k] for r in chunk], dtype=np.float64) for k in d}
+        res = sd.run_batch(base(family, static), varying, model=model)
         for f in FIELDS:
             out[f].append(np.asarray(getattr(res, f)))
     n = len(members)
     res = {f: np.concatenate(v)[:n] for f, v in out.items()}
-    for k in VARY[family]:
+    for k in d:
         res["in:" + k] = np.array([r[k] for r in rows[:n]], dtype=np.float64)
     res["status_name"] = np.array([models.STATUS_NAMES[int(s)] for s in res["status"]])
     return res

@@ -5,12 +5,14 @@ The contract: every input gives either a result or exit status 2 with one line o
 cases stay on the validation path: the command line runs in this process with the heavy
 entry points (``models.run``, ``study.sweep``, ``fit.fit``, ...) replaced by a stub that
 raises :class:`Reached` (the input passed validation: "a result"), so nothing compiles; a
-handful of real runs at the end check the output of the path the stubs replace.
-Hypothesis is derandomized (the same inputs in every run).
+handful of real runs at the end check the output of the path the stubs replace. For `fit`,
+`attitude` and `figure` the fixture ``deep`` stubs only the numerics, so that their own checks
+run as well ("past validation"). Hypothesis is derandomized (the same inputs in every run).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import string
@@ -18,7 +20,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import satdrag_jax as sd
@@ -408,3 +410,255 @@ def test_analytic_without_drag_says_so(capsys):
                       "--set", "vehicle.eps=0"], capsys)
     res = _strict_json(out.strip().splitlines()[-1])
     assert res["status"] != "stopped" or (res["t_hours"] is not None and res["drp_km"] == 0.0)
+
+
+# --- past validation: fit, attitude, figure -----------------------------------------------------
+#
+# The stubs of `deep` sit at the numerics rather than at the commands' entry points, so each
+# command's own checks run after the command line's: fit's (keys, model, knots, smoothing, too
+# few observations, the re-entry altitude, the start scenario and values), the attitude set-up
+# (the [attitude] section's rules, kappa from b and eps), and the figure, drawn from a small
+# stand-in for the models' histories and written to --out.
+
+#: A stand-in for plots.figure_histories (the three section 2 cases, both models).
+FAKE_HISTORIES = {(name, model): {"e": np.array([0.4, 0.3, 0.2]),
+                                  "t_hours": np.array([0.0, 100.0, 300.0]),
+                                  "hp_km": np.array([200.0, 190.0, 170.0])}
+                  for name, _, _ in plots.FIGURE_CASES for model in ("exact", "averaged")}
+#: The most revolutions an attitude run may be set up for here (see
+#: test_attitude_tiny_kappa_is_refused_in_one_line): kappa = 1e-4 in attitude-resonance-1.
+MAX_ATTITUDE_REVOLUTIONS = 10**5
+
+
+@pytest.fixture
+def deep(monkeypatch, tmp_path):
+    """The command line with only the numerics stubbed (fit.least_squares and
+    attitude.integrate_exact raise Reached; plots.figure_histories returns FAKE_HISTORIES),
+    run from a folder holding a directory named d.png and a broken bad.toml."""
+    monkeypatch.setattr(fit, "least_squares", _reached)
+    monkeypatch.setattr(attitude, "integrate_exact", _reached)
+    monkeypatch.setattr(plots, "figure_histories", lambda *a, **k: FAKE_HISTORIES)
+    monkeypatch.setattr(cli, "_host_devices", lambda: None)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "d.png").mkdir()
+    (tmp_path / "bad.toml").write_text("[orbit\ne0 = \n")
+    return tmp_path
+
+
+@st.composite
+def damaged_tles(draw):
+    """The Kosmos 482 pairs with lines cut short (checksum recomputed or not), checksums
+    off by 1-9, lines dropped or repeated, or the two epochs in the wrong order."""
+    lines = [L1, L2, M1, M2]
+    for _ in range(draw(st.integers(1, 3))):
+        j = draw(st.integers(0, len(lines) - 1))
+        op = draw(st.sampled_from(["cut", "cut", "checksum", "drop", "repeat", "swap"]))
+        if op == "cut":
+            cut = lines[j][: draw(st.integers(0, 68))]
+            lines[j] = _checksum(cut.ljust(68)) if draw(st.booleans()) and len(cut) > 60 else cut
+        elif op == "checksum" and len(lines[j]) == 69 and lines[j][68].isdigit():
+            lines[j] = lines[j][:68] + str((int(lines[j][68]) + draw(st.integers(1, 9))) % 10)
+        elif op == "drop" and len(lines) > 1:
+            del lines[j]
+        elif op == "repeat":
+            lines.insert(j, lines[j])
+        elif op == "swap" and len(lines) == 4:
+            lines = lines[2:] + lines[:2]
+    return "\n".join(lines) + draw(st.sampled_from(["\n", "", "\r\n", "\n\n"]))
+
+
+def _mostly(valid, *others):
+    """``valid`` three times in four, else one of ``others``: most cases get past the command
+    line's checks to the command's own."""
+    other = st.one_of(*others)
+    return st.integers(0, 3).flatmap(lambda i: other if i == 3 else valid)  # (biased to 0)
+
+
+#: Observation files that load: the two-epoch TLE history, CSVs of 2-4 rows (a decay, a rise,
+#: no change, circular, CRLF line ends, a BOM).
+GOOD_OBSERVATIONS = [
+    (f"{L1}\n{L2}\n{M1}\n{M2}\n".encode(), ".tle"),
+    (f"KOSMOS 482\n{L1}\n{L2}\nKOSMOS 482\n{M1}\n{M2}".encode(), ".txt"),
+    (b"t_days,e,hp_km\n0,0.2,200\n1,0.19,199\n", ".csv"),
+    (b"t_days,e,hp_km\n0,0.2,200\n1,0.19,199\n2,0.18,198\n3,0.17,197\n", ".csv"),
+    (b"t_days,e,hp_km\n0,0.2,200\n1,0.21,201\n2,0.22,202\n", ".csv"),
+    (b"t_days,e,hp_km\n0,0.2,200\n1,0.2,200\n2,0.2,200\n", ".csv"),
+    (b"t_days,e,hp_km\n0,0,200\n1,0,199\n2,0,198\n", ".csv"),
+    (b"t_days,e,hp_km\r\n0,0.2,200\r\n1,0.19,199\r\n2,0.18,198\r\n", ".CSV"),
+    (b"\xef\xbb\xbfepoch,e,hp_km\n2002-08-01,0.2,200\n2003-08-01,0.1,150\n2004-01-01,0.05,120\n",
+     ".csv"),
+]
+
+#: (content, file name suffix): loadable files, damaged or random ones under any suffix.
+observation_files = _mostly(
+    st.sampled_from(GOOD_OBSERVATIONS),
+    st.tuples(st.one_of(
+        tle_texts().map(str.encode), damaged_tles().map(str.encode),
+        csv_texts().map(lambda t: t.encode("utf-8", "surrogatepass")),
+        st.binary(max_size=300),
+        st.sampled_from([b"", b"\n", b" \n\t\n", b"\xef\xbb\xbf", b"\x00" * 64,
+                         b"t_days,e,hp_km\n", b"t_days,e,hp_km\n0,0.2,200\n",
+                         (L1 + "\n" + L2 + "\n").encode(),
+                         (L1 + "\n" + L2 + "\n" + L1 + "\n" + L2).encode()])),
+        st.sampled_from([".tle", ".tle", ".txt", ".csv", ".csv", ".dat", ""])))
+fit_params = _mostly(
+    st.sampled_from([None, "atmosphere.H_km", "vehicle.eps", "atmosphere.H_km,vehicle.eps",
+                     "vehicle.eps,atmosphere.H_km", " vehicle.eps , atmosphere.H_km ",
+                     "vehicle.cx,vehicle.eps", "orbit.p0_km", "vehicle.area_m2"]),
+    st.sampled_from(["vehicle.eps,vehicle.eps", "", ",", " , ", "vehicle.control", "orbit.e0",
+                     "nosuch.key", "atmosphere.f107", "stop.days", "vehicle.cn", "solver.cutoff",
+                     "attitude.kappa", "vehicle.c1", "solver.steps_per_rev",
+                     "atmosphere.H_km,vehicle.eps,vehicle.cx,orbit.e0,orbit.hp0_km,vehicle.cy"]),
+    st.text(max_size=12))
+PLOTS = ([None, None, "p.png"], ["p.jpg", "nodir/p.png", "d.png", "", "P.PNG"])
+
+
+@settings(FUZZ, max_examples=120)
+@given(file=observation_files,
+       scenario=_mostly(st.sampled_from([None, None, "paper-1", "kosmos482", "kosmos482-msis",
+                                         "paper-2-raise", "attitude-resonance-1"]),
+                        st.sampled_from(["nowhere.toml", "bad.toml", "d.png", "obs"])),
+       params=fit_params,
+       model=_mostly(st.sampled_from([None, "averaged", "laplace", "exact"]),
+                     st.sampled_from(["analytic", "magic", ""])),
+       plot=_mostly(st.sampled_from(PLOTS[0]), st.sampled_from(PLOTS[1])),
+       history=st.sampled_from([(), ("--density-history",)]),
+       knots=_mostly(st.sampled_from([None, None, "2", "5"]),
+                     st.sampled_from(["0", "1", "1e3", "x", "-3", "99999999"])),
+       smoothing=_mostly(st.sampled_from([None, None, "0", "50", "1e308"]),
+                         st.sampled_from(["-1", "nan", "inf", "x"])),
+       json_flag=st.booleans(), stray=st.integers(0, 3))
+def test_fit_command_past_validation(deep, capsys, file, scenario, params, model, plot,
+                                     history, knots, smoothing, json_flag, stray):
+    """`satdrag fit` on damaged observation files (cut TLE lines, wrong checksums, dropped or
+    repeated lines, non-numeric CSV cells, empty files, binary junk) or loadable ones, with
+    random options: exit 2 with one line, or the fit reached (its solver)."""
+    data, suffix = file
+    if not history and stray < 3:  # --knots and --smoothing go with --density-history
+        knots = smoothing = None
+    path = deep / f"obs{suffix}"
+    path.write_bytes(data)
+    argv = ["fit", str(path)]
+    for flag, value in (("--scenario", str(path) if scenario == "obs" else scenario),
+                        ("--params", params), ("--model", model), ("--plot", plot),
+                        ("--knots", knots), ("--smoothing", smoothing)):
+        if value is not None:
+            argv += [flag, value]
+    argv += list(history) + (["--json"] if json_flag else [])
+    rc, _, err = _cli(argv, capsys)
+    event("reached" if rc == "reached" else f"exit {rc}: {err.replace(str(deep), '')[16:70]}")
+    _assert_contract(rc, err, argv)
+    assert rc != 0 and not (deep / "p.png").exists()  # nothing before the fit is done
+
+
+attitude_keys = _mostly(
+    st.sampled_from([f"attitude.{k}" for k in SCHEMA["attitude"]]),
+    st.sampled_from(["vehicle.eps", "vehicle.cy", "vehicle.cn", "vehicle.control",
+                     "atmosphere.model", "atmosphere.H_km", "orbit.e0", "orbit.hp0_km",
+                     "stop.e", "vehicle.rho1_kg_m3"]))
+attitude_values = _mostly(
+    st.one_of(st.floats(-3.0, 3.0).map(repr), st.floats(1e-3, 1.0).map(repr),
+              st.integers(-2, 8).map(str)),
+    set_values,
+    st.sampled_from(["0.999999", "64", "66", "513", "1000", "1000.5", "1e6", "none",
+                     "perigee-raise", "piecewise-exponential", "msis"]))
+
+
+def _attitude_known_bug(scenario, sets):
+    """Whether the set-up is one of test_attitude_tiny_kappa_is_refused_in_one_line's (a
+    kappa so small that the set-up divides by kappa^2 = 0, or the run covers more than
+    MAX_ATTITUDE_REVOLUTIONS revolutions)."""
+    try:
+        st_ = attitude.setup(scenario, **cli._parse_sets(sets))
+    except ZeroDivisionError:
+        return True
+    except (ScenarioError, SystemExit):
+        return False
+    return st_.n_rev > MAX_ATTITUDE_REVOLUTIONS
+
+
+@settings(FUZZ, max_examples=120)
+@given(scenario=_mostly(st.sampled_from(["attitude-resonance-1", "attitude-resonance-2",
+                                         "attitude-nonresonant"]),
+                        st.sampled_from(["paper-1", "kosmos482-msis", "bad.toml",
+                                         "nowhere.toml", "d.png"])),
+       pairs=st.lists(st.tuples(attitude_keys, attitude_values), max_size=3),
+       plot=_mostly(st.sampled_from(PLOTS[0]), st.sampled_from(PLOTS[1])),
+       json_flag=st.booleans())
+def test_attitude_command_past_validation(deep, capsys, scenario, pairs, plot, json_flag):
+    """`satdrag attitude` with random values for the [attitude] section and the keys section 4
+    forbids (lift, lateral force, control, another atmosphere): exit 2 with one line, or the
+    integration reached with a set-up of finite values."""
+    sets = [f"{k}={v}" for k, v in pairs]
+    assume(not _attitude_known_bug(scenario, sets))
+    argv = ["attitude", scenario]
+    for s in sets:
+        argv += ["--set", s]
+    argv += (["--plot", plot] if plot is not None else []) + (["--json"] if json_flag else [])
+    rc, _, err = _cli(argv, capsys)
+    event("reached" if rc == "reached" else f"exit {rc}: {err[16:46]}")
+    _assert_contract(rc, err, argv)
+    assert rc != 0 and not (deep / "p.png").exists()
+    if rc == "reached":
+        st_ = attitude.setup(scenario, **cli._parse_sets(sets))
+        for name, v in vars(st_).items():
+            if isinstance(v, float):
+                assert math.isfinite(v), (name, v)
+        assert 0.0 < st_.kappa < 1.0 and st_.n_rev >= 1 and st_.tau_end > 0.0
+
+
+#: --out values that pass the figure's checks (a .png in an existing folder, lexically) but
+#: cannot be written: a directory, a read-only file system, a folder that exists only after
+#: os.path.abspath collapses "..".
+UNWRITABLE = ("d.png", "/proc/f.png", "nodir/../f.png")
+
+
+@settings(FUZZ, max_examples=12)  # a figure drawn costs 0.3-1 s
+@given(figure=_mostly(st.sampled_from(["paper-fig1", "paper-fig2"]),
+                      st.sampled_from(["paper-fig3", "fig1", "", "PAPER-FIG1"])),
+       out=_mostly(st.sampled_from(["f.png", "F.PNG", "./f.png", "f .png", "f.png.png"]),
+                   st.none(), st.sampled_from(["f.jpg", "f", "nodir/f.png", "", ".png", "f.png/",
+                                               "bad.toml", "-f.png"]),
+                   st.text(string.ascii_letters + "._- ", max_size=8)),
+       extra=st.lists(st.sampled_from(["--json", "--set", "orbit.e0=0.3", "--out", "g.png",
+                                       "--plot"]), max_size=2))
+def test_figure_command_past_validation(deep, capsys, figure, out, extra):
+    """`satdrag figure` with random names, output paths and stray arguments: a PNG written at
+    --out (exit 0), or exit 2 with one line. (A path that is a directory or cannot be written:
+    test_figure_to_an_unwritable_path_says_so_in_one_line; --out .png:
+    test_figure_is_written_where_it_says.)"""
+    argv = ["figure", figure] + (["--out", out] if out is not None else []) + extra
+    targets = [b for a, b in itertools.pairwise(argv) if a == "--out"]  # argparse: the last
+    assume(not (targets and (targets[-1] in UNWRITABLE or targets[-1] == ".png")))
+    rc, stdout, err = _cli(argv, capsys)
+    event(f"exit {rc}: {err[16:46]}")
+    _assert_contract(rc, err, argv)
+    assert rc in (0, 2), (rc, argv)
+    if rc == 0:
+        written = deep / targets[-1]
+        assert written.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", argv
+        assert f"wrote {targets[-1]}" in stdout
+        written.unlink()
+
+
+@pytest.mark.parametrize("out", UNWRITABLE)
+def test_figure_to_an_unwritable_path_says_so_in_one_line(deep, capsys, out):
+    rc, _, err = _cli(["figure", "paper-fig1", "--out", out], capsys)
+    assert rc == 2
+    _assert_contract(rc, err, out)
+
+
+def test_figure_without_a_name_is_refused(deep, capsys):
+    # matplotlib reads '.png' as a name without an extension and would write .png.png.
+    rc, _, err = _cli(["figure", "paper-fig2", "--out", ".png"], capsys)
+    assert rc == 2
+    _assert_contract(rc, err, ".png")
+    assert not (deep / ".png").exists() and not (deep / ".png.png").exists()
+
+
+@pytest.mark.parametrize("kappa", ["1e-9", "1e-300"])
+def test_attitude_tiny_kappa_is_refused_in_one_line(deep, capsys, kappa):
+    rc, _, err = _cli(["attitude", "attitude-resonance-1", "--set", f"attitude.kappa={kappa}"],
+                      capsys)
+    assert rc == 2
+    _assert_contract(rc, err, kappa)

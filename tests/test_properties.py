@@ -19,6 +19,11 @@ What each test checks, and the bound it uses:
 - ``test_averaged_within_first_order_bound_of_exact``: first-order averaging (section 1).
 - ``test_laplace_inside_its_validity_agrees_with_averaged``: the ``in_validity`` flag.
 - ``test_batch_members_are_independent``: batched equals looped (see its docstring).
+- ``test_physics_under_controls_atmospheres_solvers``, ``test_variant_batch_members_are_independent``:
+  the same contract and physics, and the switched lift laws' own inequalities
+  (``_check_switched_lift``), for the static variants of tests/_hardening.py (the laws (2.1),
+  (2.9); the piecewise-exponential atmosphere; the RK4 and adaptive exact solvers): one more
+  compilation each, however many members. msis is left to tests/test_msis.py (its tables).
 """
 
 from __future__ import annotations
@@ -27,11 +32,13 @@ import numpy as np
 import pytest
 from _hardening import (
     ROUND,
+    VARIANTS,
     N,
     final_elements,
     initial_elements,
     one_revolution_bound,
     run_members,
+    varied,
 )
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -134,7 +141,7 @@ def _fail(res, bad, what):
     return f"{what}: {int(np.sum(bad))} member(s)\n" + "\n".join(rows)
 
 
-def _check_contract(model, res):
+def _check_contract(model, res, time_stop_exact=True):
     name = res["status_name"]
     bad = ~np.isin(name, ("stopped", "reentered"))
     assert not bad.any(), _fail(res, bad, "a valid short run must stop or re-enter")
@@ -150,7 +157,8 @@ def _check_contract(model, res):
         # The only stop before re-entry is the time stop: it ends exactly there.
         t_stop = 24.0 * res["in:stop.days"]
         bad = stopped & ~(np.abs(res["t_hours"] / t_stop - 1.0) <= 1e-12)
-        assert not bad.any(), _fail(res, bad, "time stop not at stop.days")
+        if time_stop_exact:
+            assert not bad.any(), _fail(res, bad, "time stop not at stop.days")
         reent = name == "reentered"
         # The event is located: the perigee is on the surface (not a step past it).
         bad = reent & ~((np.abs(res["hp_km"]) <= 1e-6) & (res["t_hours"] <= t_stop * (1 + 1e-12)))
@@ -162,20 +170,27 @@ def _check_contract(model, res):
         assert res["in_validity"].all()
 
 
+def _check_physics_free(res):
+    """eps = 0: the orbit does not change (p, e, a to 1e-12; i, node, sigma to 1e-9 deg)."""
+    x0, x1 = initial_elements(res), final_elements(res)
+    free = res["in:vehicle.eps"] == 0.0
+    assert free.any()
+    for k in ("p", "e", "a"):
+        bad = free & ~(np.abs(x1[k] - x0[k]) <= 1e-12 * np.maximum(x0[k], 1e-3))
+        assert not bad.any(), _fail(res, bad, f"eps = 0 changed {k}")
+    for f, k in (("i_deg", "orbit.i0_deg"), ("node_deg", "orbit.node0_deg")):
+        bad = free & ~(np.abs(res[f] - res["in:" + k]) <= 1e-9)
+        assert not bad.any(), _fail(res, bad, f"eps = 0 changed {f}")
+    round_ = x0["e"] == 0.0
+    bad = free & ~round_ & ~(np.abs(res["sigma_deg"] - res["in:orbit.sigma0_deg"]) <= 1e-9)
+    assert not bad.any(), _fail(res, bad, "eps = 0 turned the line of apsides")
+
+
 def _check_physics(model, res):
     x0, x1 = initial_elements(res), final_elements(res)
     eps, cx, cy = (res[f"in:vehicle.{k}"] for k in ("eps", "cx", "cy"))
     if model != "analytic":
-        free = eps == 0.0
-        for k in ("p", "e", "a"):
-            bad = free & ~(np.abs(x1[k] - x0[k]) <= 1e-12 * np.maximum(x0[k], 1e-3))
-            assert not bad.any(), _fail(res, bad, f"eps = 0 changed {k}")
-        for f, k in (("i_deg", "orbit.i0_deg"), ("node_deg", "orbit.node0_deg")):
-            bad = free & ~(np.abs(res[f] - res["in:" + k]) <= 1e-9)
-            assert not bad.any(), _fail(res, bad, f"eps = 0 changed {f}")
-        round_ = x0["e"] == 0.0
-        bad = free & ~round_ & ~(np.abs(res["sigma_deg"] - res["in:orbit.sigma0_deg"]) <= 1e-9)
-        assert not bad.any(), _fail(res, bad, "eps = 0 turned the line of apsides")
+        _check_physics_free(res)
     drag = (cx > 0.0) & (eps > 0.0)
     bad = drag & ~(x1["a"] <= x0["a"] * (1.0 + ROUND))
     assert not bad.any(), _fail(res, bad, "drag raised the semi-major axis")
@@ -290,9 +305,13 @@ FIELDS_COMPARED = ("status", "revolutions", "t_hours", "e", "p_km", "rp_km", "si
 
 
 def _same(a, b, i, j):
+    """Member i of a and j of b agree to 1e-12 relative; an angle to 1e-12 of a turn (it is
+    known to round-off in a turn, not in its own size: a line of apsides that stays near 0
+    under (2.9), by (2.4), differs by 5e-12 deg of 7e-6 deg between two batches)."""
     for f in FIELDS_COMPARED:
         x, y = np.asarray(a[f][i], dtype=float), np.asarray(b[f][j], dtype=float)
-        np.testing.assert_allclose(x, y, rtol=1e-12, atol=0, equal_nan=True, err_msg=f)
+        atol = 1e-12 * 360.0 if f.endswith("_deg") else 0.0
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=atol, equal_nan=True, err_msg=f)
 
 
 @pytest.mark.parametrize("model", ["exact", "averaged", "laplace", "analytic"])
@@ -309,11 +328,189 @@ def test_batch_members_are_independent(model, data):
     propagator) and tests/test_study.py (analytic).
     """
     members = data.draw(batches_e if model == "analytic" else batches)
-    res = run_members(model, members)
-    rev = run_members(model, members[::-1])
+    _independent(lambda ms: run_members(model, ms), members,
+                 "t_hours" if model == "analytic" else "revolutions")
+
+
+def _independent(run, members, key):
+    """Each member against itself in the batch reversed, and the longest and shortest (by
+    ``key``) against a batch of copies of themselves."""
+    res = run(members)
+    rev = run(members[::-1])
     for i in range(N):
         _same(res, rev, i, N - 1 - i)
-    key = res["t_hours"] if model == "analytic" else res["revolutions"]
-    for i in {int(np.argmax(key)), int(np.argmin(key))}:
-        alone = run_members(model, [members[i]] * N)
+    for i in {int(np.argmax(res[key])), int(np.argmin(res[key]))}:
+        alone = run([members[i]] * N)
         _same(res, alone, i, 0)
+
+
+# --- the other static configurations: lift controls, the piecewise atmosphere, the solvers ---
+#
+# Each variant of tests/_hardening.py (VARIANTS) is one more compiled batched function: the
+# exact model with RK4, the switched lift (2.1) and the piecewise-exponential atmosphere; the
+# exact model with the adaptive solver and the law (2.9) (no lateral force: a smaller program);
+# the averaged model with (2.1) and the piecewise atmosphere. Under a control the lift is
+# +-c1 (vehicle.c1 varies, cy = 0).
+
+#: One member of a variant. e0 >= 0.01: the laws switch at the osculating perigee and apogee,
+#: which a circular orbit lacks (from e0 = 0 the switch follows a line of apsides that turns
+#: by degrees a pass, and the inequalities of _check_switched_lift need not hold: measured
+#: 5e-7 in r_a with (2.1)); e0 = 0 is in EXACT_SWITCHED for the contract alone.
+member_switched = st.fixed_dictionaries({
+    "orbit.e0": st.floats(0.01, 0.95),
+    "orbit.hp0_km": st.floats(120.0, 700.0),
+    "orbit.sigma0_deg": _angle,
+    "orbit.theta0_deg": _angle,
+    "orbit.i0_deg": st.floats(1.0, 179.0),
+    "orbit.node0_deg": _angle,
+    "atmosphere.H_km": st.floats(5.0, 80.0),  # the piecewise atmosphere ignores it
+    "vehicle.eps": st.floats(-7.0, -3.0).map(lambda x: 10.0**x),
+    "vehicle.cx": st.floats(0.0, 2.0),
+    "vehicle.c1": _maybe_zero(st.floats(0.0, 2.0)),
+    "vehicle.cn": _maybe_zero(st.floats(-1.0, 1.0)),
+    "stop.days": st.floats(0.2, 3.0),
+})
+
+#: Members every batch of a variant holds: no force; the switched lift alone (twice); the
+#: lateral force alone; drag to re-entry with c1 = 0, twice (the Newton steps that put the
+#: pass's ends on the perigee once diverged as e fell: NaN, "invalid", at e0 = 0.02, and at
+#: e0 = 0.05 an orbit that gained 5 % in a); drag and lift; a start just after perigee inside
+#: a wide drag arc (e0 0.9, theta0 89.5 deg: the propagator once went back to that perigee
+#: with one RK4 step and raised a by 4e-8 with no lift at all); then decays under the law at
+#: six eccentricities.
+FIXED_SWITCHED = [
+    {"vehicle.eps": 0.0, "orbit.e0": 0.3, "vehicle.c1": 1.0, "stop.days": 2.0},
+    {"vehicle.cx": 0.0, "vehicle.c1": 1.5, "vehicle.cn": 0.7, "vehicle.eps": 1e-3,
+     "orbit.hp0_km": 150.0, "orbit.e0": 0.1},
+    {"vehicle.cx": 0.0, "vehicle.c1": 0.8, "vehicle.eps": 3e-4, "orbit.hp0_km": 130.0,
+     "orbit.e0": 0.5, "orbit.theta0_deg": 300.0},
+    {"vehicle.cx": 0.0, "vehicle.c1": 0.0, "vehicle.cn": -1.0, "vehicle.eps": 1e-3,
+     "orbit.hp0_km": 150.0, "orbit.e0": 0.05},
+    {"vehicle.cx": 1.0, "vehicle.c1": 0.0, "vehicle.eps": 1e-3, "orbit.hp0_km": 140.0,
+     "orbit.e0": 0.02, "stop.days": 3.0},
+    {"vehicle.cx": 1.0, "vehicle.c1": 0.0, "vehicle.eps": 1e-3, "orbit.hp0_km": 140.0,
+     "orbit.e0": 0.05, "stop.days": 3.0},
+    {"vehicle.cx": 1.5, "vehicle.c1": 1.0, "vehicle.eps": 3e-4, "orbit.e0": 0.4},
+    {"orbit.e0": 0.9012, "orbit.hp0_km": 410.18, "orbit.sigma0_deg": 163.2,
+     "orbit.theta0_deg": 89.46, "vehicle.eps": 4.294e-5, "vehicle.cx": 0.2931, "vehicle.c1": 0.0,
+     "vehicle.cn": 0.0, "stop.days": 1.6267},
+] + [
+    {"orbit.e0": e0, "orbit.hp0_km": hp, "vehicle.eps": eps, "vehicle.c1": 1.0,
+     "orbit.theta0_deg": th, "stop.days": days}
+    for e0, hp, eps, th, days in ((0.01, 250.0, 1e-4, 0.0, 2.0), (0.05, 200.0, 1e-4, 90.0, 1.3),
+                                  (0.2, 180.0, 3e-4, 200.0, 2.7), (0.5, 200.0, 1e-3, 300.0, 1.1),
+                                  (0.8, 150.0, 1e-4, 30.0, 2.2), (0.95, 200.0, 1e-3, 180.0, 3.0))
+]
+
+#: For the exact model only: a circular start under the law, whose switch then lags the
+#: turning line of apsides by degrees (the Newton steps that put the pass's ends on the perigee
+#: and apogee once carried the state past the time stop: 2 minutes late; contract only); a
+#: re-entry under drag and lift, e falling to 0. Not for the averaged model: there (2.1) holds
+#: e at 0 by chattering about it once it gets there, and the run ends at the solver's step
+#: limit (4096 steps, which the whole batch then waits for).
+EXACT_SWITCHED = [
+    {"orbit.e0": 0.0, "orbit.hp0_km": 160.79, "orbit.sigma0_deg": 312.79,
+     "orbit.theta0_deg": 228.27, "orbit.i0_deg": 89.39, "orbit.node0_deg": 58.88,
+     "vehicle.eps": 1.871e-6, "vehicle.cx": 1.4218, "vehicle.c1": 1.0149, "vehicle.cn": -0.8145,
+     "stop.days": 0.75226},
+    {"vehicle.cx": 1.0, "vehicle.c1": 1.0, "vehicle.eps": 1e-3, "orbit.hp0_km": 130.0,
+     "orbit.e0": 0.02, "stop.days": 3.0},
+]
+
+
+def switched_batches(variant):
+    model, static = VARIANTS[variant]
+    keys = set(varied("time", static))
+    fixed = FIXED_SWITCHED + (EXACT_SWITCHED if model == "exact" else [])
+    return st.lists(member_switched, min_size=N - len(fixed), max_size=N - len(fixed)).map(
+        lambda drawn: [{k: v for k, v in m.items() if k in keys} for m in fixed + drawn])
+
+
+def _check_switched_lift(control, res):
+    """The physics under the switched laws, member by member.
+
+    The lift does no work (a kept), and by the module docstring of satdrag_jax.control its
+    share of the perigee rate is ``-eps rho V sqrt(p) Cy sin(theta) / (1 + e cos(theta))``:
+    under (2.1), ``Cy = -C1 sign(sin theta)``, it is >= 0 at every instant, and so its share
+    of ``d r_a = 2 da - d r_p`` is <= 0; (2.9) flips both. Drag lowers both radii (module
+    docstring). Hence at every instant, with drag or without: (2.1) never raises r_a, (2.9)
+    never raises r_p; with the lift alone (cx = 0) a stays, (2.1) never lowers r_p and (2.9)
+    never lowers r_a. For the averaged model each holds at every quadrature node of the
+    averaged rates. Slack: ROUND with no lift (c1 = 0); with lift the solver's error in the
+    invariant a as well, INVARIANT (the exact model's truncation, measured 2e-14 over these
+    batches; for the averaged model 1e-10 is the absolute tolerance of its solver, 1e-3
+    averaged_rtol, in units of r1 < r).
+    """
+    x0, x1 = initial_elements(res), final_elements(res)
+    eps, cx, c1 = (res[f"in:vehicle.{k}"] for k in ("eps", "cx", "c1"))
+    moving = (eps > 0.0) & (x0["e"] > 0.0)  # e0 = 0: see member_switched
+    lifted = c1 > 0.0
+    slack = np.where(lifted, INVARIANT, ROUND)
+    drag = moving & (cx > 0.0)
+    bad = drag & ~(x1["a"] <= x0["a"] * (1.0 + slack))
+    assert not bad.any(), _fail(res, bad, "drag raised the semi-major axis")
+    down, up = ("ra", "rp") if control == "perigee-raise" else ("rp", "ra")
+    bad = moving & ~(x1[down] <= x0[down] * (1.0 + slack))
+    assert not bad.any(), _fail(res, bad, f"{control} raised {down}")
+    for k in ("ra", "rp"):  # c1 = 0: ballistic
+        bad = drag & ~lifted & ~(x1[k] <= x0[k] * (1.0 + ROUND))
+        assert not bad.any(), _fail(res, bad, f"drag with c1 = 0 raised {k}")
+    alone = moving & (cx == 0.0)
+    bad = alone & ~(np.abs(x1["a"] / x0["a"] - 1.0) <= INVARIANT)
+    assert not bad.any(), _fail(res, bad, "the switched lift / lateral force changed a")
+    bad = alone & ~(x1[up] >= x0[up] * (1.0 - INVARIANT))
+    assert not bad.any(), _fail(res, bad, f"{control} alone lowered {up}")
+    for k in ("p", "e"):
+        bad = alone & ~lifted & ~(np.abs(x1[k] - x0[k]) <= INVARIANT * np.maximum(x0[k], 1e-3))
+        assert not bad.any(), _fail(res, bad, f"the lateral force alone changed {k}")
+    # Not vacuous: the lift alone moves the perigee (by 1e-3 relative in FIXED_SWITCHED), drag
+    # lowers a.
+    assert (alone & lifted & (np.abs(x1[up] / x0[up] - 1.0) > 1e-6)).any()
+    assert (drag & (x1["a"] / x0["a"] - 1.0 < -1e-6)).any()
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+@FEW
+@given(data=st.data())
+def test_physics_under_controls_atmospheres_solvers(variant, data):
+    """test_physics's contract, eps = 0 and drag checks, and the switched laws' own
+    inequalities (_check_switched_lift), for each variant of tests/_hardening.py. The time
+    stop of the adaptive solver is not checked here:
+    test_adaptive_time_stop_inside_a_drag_arc_is_exact (a known bug)."""
+    model, static = VARIANTS[variant]
+    res = run_members(model, data.draw(switched_batches(variant)), static)
+    _check_contract(model, res, time_stop_exact=dict(static).get("solver.method") != "adaptive")
+    _check_physics_free(res)
+    _check_switched_lift(dict(static)["vehicle.control"], res)
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+@settings(SETTINGS, max_examples=1)
+@given(data=st.data())
+def test_variant_batch_members_are_independent(variant, data):
+    """Batched equals looped for the variants: as test_batch_members_are_independent."""
+    model, static = VARIANTS[variant]
+    members = data.draw(switched_batches(variant))
+    _independent(lambda ms: run_members(model, ms, static), members, "revolutions")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the adaptive exact solver locates a stop as the root of min(stop functions) by diffrax's "
+    "Newton iteration (integrate.adaptive_segment, propagate._events); started where another "
+    "branch of the min is the smaller (here the re-entry one, rp - R_E, flat along the arc), "
+    "Newton leaves it and returns a wrong point: the time stop 0.15 h (9 min) late"))
+def test_adaptive_time_stop_inside_a_drag_arc_is_exact():
+    """A time stop that falls inside a drag arc, adaptive solver, law (2.9) (found by random
+    members of the variant; c1 = 0 fails alike, so the lift is not the cause). The same
+    segment with the time stop function alone as the event ends exactly on it."""
+    model, static = VARIANTS["adaptive-lower"]
+    m = {"orbit.e0": 0.2094362124428124, "orbit.hp0_km": 465.28661355130964,
+         "orbit.sigma0_deg": 195.87831944633874, "orbit.theta0_deg": 237.08875061073923,
+         "orbit.i0_deg": 21.469461555918326, "orbit.node0_deg": 45.46602573727573,
+         "atmosphere.H_km": 78.16456178119681, "vehicle.eps": 0.00019284405642589045,
+         "vehicle.cx": 1.6551146301909996, "vehicle.c1": 1.9212955200358284,
+         "stop.days": 1.7675807544918392}
+    res = run_members(model, [m], static)
+    assert res["status_name"][0] == "stopped"
+    assert abs(res["t_hours"][0] / (24.0 * m["stop.days"]) - 1.0) <= 1e-12, res["t_hours"][0]
+
