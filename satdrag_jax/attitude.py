@@ -186,13 +186,21 @@ def setup(scenario: Scenario | str, **overrides) -> Setup:
     m0 = float(_mean_anomaly(theta0, e0))
     phi0 = math.radians(v["attitude.phi0_deg"])
     tau_end = v["attitude.span_kappa_tau"] / kappa
+    n_rev = tau_end * omega0 / TWO_PI
+    limit = v["solver.max_revolutions"]
+    if not n_rev <= limit:  # a kappa so small that the span takes more revolutions than allowed
+        raise ScenarioError(
+            f"attitude.kappa = {kappa!r}: kappa tau = {v['attitude.span_kappa_tau']!r} takes "
+            f"{n_rev:.3g} revolutions, more than solver.max_revolutions = {limit}; raise that "
+            "limit, shorten attitude.span_kappa_tau or give a larger kappa"
+        )
     return Setup(
         name=sc.name, resonant=resonant, n=n, s=s, kappa=kappa, eps=eps,
         inv_b=eps / kappa**2, f=v["attitude.f"], cx0=v["attitude.cx0"], c1=v["attitude.c1"],
         p0=p0, e0=e0, sigma0=float(prm.sigma0), theta0=theta0, h=float(prm.atmosphere.h),
         r1_km=float(prm.r1_km), omega0=omega0, omega_ref=omega_ref, m0=m0, phi0=phi0,
         z0=(rate0 - omega_ref) / kappa, gamma0=phi0 - n * m0 / s, tau_end=tau_end,
-        n_rev=max(1, math.ceil(tau_end * omega0 / TWO_PI)),
+        n_rev=max(1, math.ceil(n_rev)),
         steps_per_rev=v["attitude.steps_per_rev"],
     )
 

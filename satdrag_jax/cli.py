@@ -198,17 +198,14 @@ def _cmd_compare(args):
 def _cmd_figure(args):
     from .plots import paper_figure
 
-    if not args.out.lower().endswith(".png"):
-        from .scenario import ScenarioError
-
-        raise ScenarioError(f"--out {args.out!r}: must be a .png file")
-    out_dir = os.path.dirname(os.path.abspath(args.out))
-    if not os.path.isdir(out_dir):
-        from .scenario import ScenarioError
-
-        raise ScenarioError(f"--out {args.out!r}: directory {out_dir!r} does not exist")
+    _check_plot(args.out, "--out")
     _setup_jax()
-    ends = paper_figure(args.figure, args.out)
+    ends = {}
+
+    def draw(path):
+        ends.update(paper_figure(args.figure, path))
+
+    _write_plot(draw, args.out, "--out")
     for name, by_model in ends.items():
         for model, (e, days, hp) in by_model.items():
             print(f"{name:18s} {model:8s} e {e:.4f}  {days:8.3f} days  perigee {hp:7.2f} km")
@@ -283,28 +280,16 @@ def _attitude_summary(rep):
 
 
 def _cmd_attitude(args):
-    from .scenario import ScenarioError, load_scenario
+    from .scenario import load_scenario
 
     sc = load_scenario(args.scenario, **_parse_sets(args.set))
-    if args.plot is not None:
-        folder = os.path.dirname(os.path.abspath(args.plot))
-        if not args.plot.lower().endswith(".png"):
-            raise ScenarioError(f"--plot {args.plot!r}: must be a .png file")
-        if not os.path.isdir(folder):
-            raise ScenarioError(f"--plot {args.plot!r}: no such directory {folder!r}")
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise ScenarioError("--plot: needs matplotlib (pip install 'satdrag_jax[plot]')") from None
+    _check_plot(args.plot)
     _setup_jax()
     from .attitude import plot_phase_plane, run_attitude
 
     run = run_attitude(sc)
     if args.plot is not None:
-        try:
-            plot_phase_plane(run, args.plot)
-        except OSError as exc:
-            raise ScenarioError(f"--plot {args.plot!r}: cannot write ({exc})") from None
+        _write_plot(lambda path: plot_phase_plane(run, path), args.plot)
     if args.json:
         print(_json(run.report))
     else:
@@ -314,20 +299,37 @@ def _cmd_attitude(args):
     return 0 if run.report["status"] == "ok" else 1
 
 
-def _check_plot(path):
+def _check_plot(path, flag="--plot"):
+    """Refuse, before any computing, a PNG path that cannot be written: not ``NAME.png``, a
+    directory, a missing or unwritable folder, or no matplotlib."""
     from .scenario import ScenarioError
 
     if path is None:
         return
     folder = os.path.dirname(os.path.abspath(path))
-    if not path.lower().endswith(".png"):
-        raise ScenarioError(f"--plot {path!r}: must be a .png file")
+    stem, ext = os.path.splitext(os.path.basename(path))
+    if ext.lower() != ".png" or not stem:
+        raise ScenarioError(f"{flag} {path!r}: must be a .png file (NAME.png)")
+    if os.path.isdir(path):
+        raise ScenarioError(f"{flag} {path!r}: is a directory")
     if not os.path.isdir(folder):
-        raise ScenarioError(f"--plot {path!r}: no such directory {folder!r}")
+        raise ScenarioError(f"{flag} {path!r}: no such directory {folder!r}")
+    if not os.access(folder, os.W_OK):
+        raise ScenarioError(f"{flag} {path!r}: directory {folder!r} is not writable")
     try:
         import matplotlib  # noqa: F401
     except ImportError:
-        raise ScenarioError("--plot: needs matplotlib (pip install 'satdrag_jax[plot]')") from None
+        raise ScenarioError(f"{flag}: needs matplotlib (pip install 'satdrag_jax[plot]')") from None
+
+
+def _write_plot(draw, path, flag="--plot"):
+    """``draw(path)``, an error writing it said in one line."""
+    from .scenario import ScenarioError
+
+    try:
+        draw(path)
+    except OSError as exc:
+        raise ScenarioError(f"{flag} {path!r}: cannot write ({exc})") from None
 
 
 def _study_report(kind, sc, args, df, wall):
@@ -397,7 +399,8 @@ def _run_study(kind, args):
         signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
     if kind == "montecarlo" and args.plot is not None:
-        study.plot_lifetimes(df, args.plot, title=f"{sc.name}: {len(df)} members, {args.model}")
+        _write_plot(lambda path: study.plot_lifetimes(
+            df, path, title=f"{sc.name}: {len(df)} members, {args.model}"), args.plot)
     _study_report(kind, sc, args, df, wall)
     return 0
 
@@ -482,10 +485,7 @@ def _cmd_fit(args):
                    "smoothing": args.smoothing}
     res = fit(obs, sc, params=keys, model=args.model, **history)
     if args.plot is not None:
-        try:
-            plot_fit(res, args.plot)
-        except OSError as exc:
-            raise ScenarioError(f"--plot {args.plot!r}: cannot write ({exc})") from None
+        _write_plot(lambda path: plot_fit(res, path), args.plot)
     if args.json:
         print(_json(res.to_dict()))
     else:
