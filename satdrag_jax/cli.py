@@ -495,24 +495,23 @@ def _cmd_fit(args):
     return 0 if res.converged else 1
 
 
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
+def _whole_number(minimum, too_small):
+    """An argparse type: a whole number ``>= minimum``; ``too_small`` formats ``{value}``."""
+
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(too_small.format(value=value))
+        return value
+
+    return parse
 
 
-def _knots(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"{value} knots: a density history needs at least 2")
-    return value
+_positive_int = _whole_number(1, "{value} must be >= 1")
+_knots = _whole_number(2, "{value} knots: a density history needs at least 2")
 
 
 def _nonnegative_float(text):
