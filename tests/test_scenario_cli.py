@@ -115,7 +115,7 @@ def test_cli_run_json_is_one_object_on_the_last_line():
     proc = subprocess.run(
         [sys.executable, "-m", "satdrag_jax.cli", "run", "paper-1", "--json",
          "--set", "stop.e=0.3"],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=300, check=False,
     )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
