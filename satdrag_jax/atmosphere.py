@@ -27,7 +27,8 @@ standard table, ``ln rho`` piecewise linear), :class:`TabulatedLogSpline` (``ln 
 cubic spline, here the global-mean NRLMSIS 2.1 profile of :func:`msis_table`, tabulated once
 per solar and geomagnetic activity with the optional package ``pymsis``) and
 :class:`ActivityLogSpline` (that profile tabulated over the 81-day mean solar flux too, and
-driven by its history, :func:`flux_history`); any of them times a density factor in time,
+driven by its history, :func:`flux_history`, optionally times the response to the daily Ap,
+:func:`ap_log_factor_history`); any of them times a density factor in time,
 :class:`FactorHistory`.
 """
 
@@ -644,7 +645,14 @@ class ActivityLogSpline(NamedTuple):
 
     ``flux_exponent`` ``beta`` multiplies the density at every height by ``(F(tau) /
     F(0))**beta``: a correction to NRLMSIS's response to the flux (0: NRLMSIS's own), which a
-    fit can adjust (it is 1 at the start, so ``rho1`` does not depend on it).
+    fit can adjust (it is 1 at the start, so ``rho1`` does not depend on it);
+    ``flux_curvature`` ``gamma`` adds its second order, the factor ``exp(gamma ln(F(tau) /
+    F(0))**2)``: with both, the correction ``(F / F(0))**(beta + gamma ln(F / F(0)))`` has the
+    local exponent ``beta + 2 gamma ln(F / F(0))``, a response to the flux that may flatten at
+    high flux and steepen at low flux (``gamma < 0``) where F10.7 is an imperfect proxy of the
+    solar EUV that heats the thermosphere. A daily factor
+    ``exp(ln_factor_nodes)`` at every height (linear in time like the flux) carries NRLMSIS's
+    response to the daily geomagnetic Ap (:func:`ap_log_factor_history`).
 
     Attributes:
         r_nodes: node radii over ``r1``, ``(n,)``.
@@ -656,6 +664,10 @@ class ActivityLogSpline(NamedTuple):
         t0: time (tau) of the first day centre. dt: one day in tau.
         flux_exponent: ``beta`` above, nondimensional.
         u_start: ``ln F(0)`` (sfu), where the correction is 1.
+        flux_curvature: ``gamma`` above, nondimensional.
+        ln_factor_nodes: ``ln`` of a density factor at every height on the same day centres
+            as ``flux_nodes``, ``(k,)`` (linear in time between them), or the scalar 0 (none):
+            the geomagnetic response of :func:`ap_log_factor_history`.
     """
 
     r_nodes: jnp.ndarray
@@ -670,13 +682,15 @@ class ActivityLogSpline(NamedTuple):
     dt: jnp.ndarray
     flux_exponent: jnp.ndarray = 0.0
     u_start: jnp.ndarray = 0.0
+    ln_factor_nodes: jnp.ndarray = 0.0
+    flux_curvature: jnp.ndarray = 0.0
 
     @classmethod
     def from_table(cls, table: ActivityTable, flux_days, r1_km, start_days=0.0,
-                   flux_exponent=0.0):
+                   flux_exponent=0.0, ln_factor_days=None, flux_curvature=0.0):
         """The law for a daily flux history, normalised at ``r1`` at the start.
 
-        Traceable in ``r1_km``, ``start_days`` and ``flux_exponent``.
+        Traceable in ``r1_km``, ``start_days``, ``flux_exponent`` and ``flux_curvature``.
 
         Args:
             table: the :class:`ActivityTable` (its fluxes must cover the history's).
@@ -685,6 +699,9 @@ class ActivityLogSpline(NamedTuple):
             r1_km: the drag radius, km.
             start_days: the run starts this many days after 00:00 UT of day 0.
             flux_exponent: ``beta``, the correction ``(F / F(0))**beta`` to the density.
+            ln_factor_days: ``ln`` of a density factor on the same days as ``flux_days``,
+                ``(k,)`` (:func:`ap_log_factor_history`), or ``None`` (none).
+            flux_curvature: ``gamma``, the factor ``exp(gamma ln(F / F(0))**2)``.
 
         Returns:
             ``(law, ln_rho1)``: the law, and ``ln`` of ``rho(r1)`` (kg/m^3) at the start.
@@ -703,20 +720,37 @@ class ActivityLogSpline(NamedTuple):
             flux_nodes=jnp.asarray(flux_days, dtype=jnp.float64),
             t0=(0.5 - start_days) * day, dt=day,
             flux_exponent=jnp.asarray(flux_exponent, dtype=jnp.float64),
+            flux_curvature=jnp.asarray(flux_curvature, dtype=jnp.float64),
         )
+        if ln_factor_days is not None:
+            factor = jnp.asarray(ln_factor_days, dtype=jnp.float64)
+            if factor.shape != law.flux_nodes.shape:
+                raise ValueError(f"ln_factor_days: shape {factor.shape}, the flux history's is "
+                                 f"{law.flux_nodes.shape}")
+            law = law._replace(ln_factor_nodes=factor)
         law = law._replace(u_start=jnp.log(law.flux(0.0)))
         # A constant shift of every node value commutes with the interpolation in u (the
         # Hermite basis sums to one, the u-slopes of a constant vanish): normalise once.
         ln_rho1 = law.at(0.0).ln_density(1.0)
         return law._replace(ln_rho=law.ln_rho - ln_rho1), ln_rho1
 
-    def flux(self, tau):
-        """F10.7a (sfu) at time ``tau``: linear between day centres, held beyond the ends."""
+    def _daily(self, nodes, tau):
+        """A daily series at ``tau``: linear between day centres, held beyond the ends."""
         x = (tau - self.t0) / self.dt
         n = self.flux_nodes.shape[0]
         j = jnp.clip(jnp.floor(x), 0, n - 2).astype(jnp.int32)
         w = jnp.clip(x - j, 0.0, 1.0)
-        return self.flux_nodes[j] + w * (self.flux_nodes[j + 1] - self.flux_nodes[j])
+        return nodes[j] + w * (nodes[j + 1] - nodes[j])
+
+    def flux(self, tau):
+        """F10.7a (sfu) at time ``tau``: linear between day centres, held beyond the ends."""
+        return self._daily(self.flux_nodes, tau)
+
+    def log_factor(self, tau):
+        """``ln`` of the daily density factor at ``tau`` (``ln_factor_nodes``; 0 if none)."""
+        if jnp.ndim(self.ln_factor_nodes) == 0:  # static: no factor given
+            return jnp.zeros_like(jnp.asarray(tau, dtype=jnp.float64)) + self.ln_factor_nodes
+        return self._daily(self.ln_factor_nodes, tau)
 
     def at(self, tau):
         """The :class:`TabulatedLogSpline` at time ``tau`` (flux :meth:`flux`)."""
@@ -729,7 +763,9 @@ class ActivityLogSpline(NamedTuple):
         def interp(v, v_du):
             return a * v[i] + b * v_du[i] + c * v[i + 1] + d * v_du[i + 1]
 
-        correction = self.flux_exponent * (u - self.u_start)  # ln (F / F(0))^beta
+        # ln of (F / F(0))^(beta + gamma ln(F / F(0))), and the geomagnetic factor (if any).
+        du = u - self.u_start
+        correction = (self.flux_exponent + self.flux_curvature * du) * du + self.log_factor(tau)
         return TabulatedLogSpline(self.r_nodes, interp(self.ln_rho, self.ln_rho_du) + correction,
                                   interp(self.slope, self.slope_du))
 
@@ -770,6 +806,119 @@ def flux_history(date: str):
     f = np.array([k[1] for k in known] + [known[-1][1]])
     days = np.arange(day0.toordinal(), end.toordinal(), dtype=np.float64)
     out = np.interp(days, t, f)
+    out.setflags(write=False)
+    return out
+
+
+#: Reference altitude (km) at which :func:`ap_log_factor_history` takes NRLMSIS's response to
+#: the daily Ap, applied at every height: the perigee region of a decaying satellite. The
+#: response depends weakly on height: at F10.7a = 75 sfu a daily Ap of 4 instead of 10 lowers the
+#: global mean by 4.6 % at 180 km, 5.6 % at 200 km and 6.6 % at 220 km (measured, 16 latitudes).
+MSIS_AP_REFERENCE_KM = 200.0
+#: Window (days) of the centred running mean of the daily density response to Ap.
+MSIS_AP_WINDOW_DAYS = 81
+#: Latitudes (Gauss-Legendre in sin latitude) of the global mean of the Ap response: a ratio of
+#: two global means at one altitude, 16 latitudes give each mean to 2e-5 (msis_global_mean).
+MSIS_AP_LATITUDES = 16
+#: Daily Ap values (units of 2 nT) at which the response is computed, interpolated linearly
+#: between them (the file's daily Ap are whole numbers, 0-280 over 1957-2023).
+MSIS_AP_GRID = tuple(float(a) for a in list(range(0, 20)) + list(range(20, 50, 2))
+                     + list(range(50, 100, 5)) + list(range(100, 401, 10)))
+
+
+def _daily_ap(first, n_days):
+    """The file's daily Ap on ``n_days`` days from the ordinal ``first`` (NaN where none)."""
+    import datetime
+
+    import numpy as np
+
+    dates, rows = _space_weather()
+    out = np.full(n_days, np.nan)
+    for d, r in zip(dates, rows):
+        k = datetime.date.fromisoformat(d).toordinal() - first
+        if 0 <= k < n_days and r["ap_avg"].strip() and r["type"] in ("OBS", "INT", "PRD"):
+            out[k] = float(r["ap_avg"])
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def ap_log_factor_history(date: str, ap: float):
+    """Daily ``ln`` factor of NRLMSIS's density for the file's daily Ap against a fixed ``ap``.
+
+    For each day ``d`` of the flux history (:func:`flux_history`, from ``date`` to the end of
+    the file) the ratio ``q(d) = rho(F10.7a(d), Ap(d)) / rho(F10.7a(d), ap)`` of the global,
+    annual-mean NRLMSIS 2.1 density at :data:`MSIS_AP_REFERENCE_KM` (daily F10.7 set to the
+    81-day mean, as in the profile tables) with the day's own Ap (``ap_avg`` of the packaged
+    space-weather file: observed to 2023-05-15, then the daily forecast to 2023-06-29) against
+    the fixed ``ap``; days without a daily Ap (the monthly forecast) take ``ap`` (``q = 1``).
+    The result is ``ln`` of the centred :data:`MSIS_AP_WINDOW_DAYS`-day running mean of ``q``:
+    the mean of the ratio, not the ratio at the mean Ap (NRLMSIS's response to Ap is concave, a
+    storm day counts for what it does to the density), and a running mean keeps the integral
+    of the factor over time, which is what the decay accumulates, while it leaves the
+    averaged model's steps free of day-to-day structure. The factor is applied at every height
+    (:class:`ActivityLogSpline`); see :data:`MSIS_AP_REFERENCE_KM` for how the response varies
+    with height.
+
+    Args:
+        date: ISO date ``YYYY-MM-DD``, day 0 of the history.
+        ap: the fixed Ap the profile tables are computed for (``atmosphere.ap``).
+
+    Returns:
+        A read-only NumPy array, ``ln`` of the factor on each day of ``flux_history(date)``.
+
+    Raises:
+        ImportError: if the optional package ``pymsis`` is not installed.
+        ValueError: for a malformed date, or one outside the file.
+    """
+    import datetime
+
+    import numpy as np
+
+    try:
+        import pymsis
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "the msis atmosphere needs the optional package pymsis: pip install 'satdrag_jax[msis]'"
+        ) from exc
+    flux = flux_history(date)
+    n, half = flux.size, MSIS_AP_WINDOW_DAYS // 2
+    first = datetime.date.fromisoformat(date).toordinal() - half
+    daily = _daily_ap(first, n + 2 * half)
+    f = np.concatenate([np.full(half, flux[0]), flux, np.full(half, flux[-1])])
+    ok = np.isfinite(daily)
+    # ln rho on a grid, interpolated linearly in ln F10.7a (the profile tables' lattice fluxes)
+    # and in Ap (MSIS_AP_GRID and the fixed ap): the response is smooth in both.
+    fluxes = np.array(msis_flux_nodes(float(f.min()), float(f.max())))
+    aps = np.union1d(MSIS_AP_GRID, [float(ap)])
+    x, w = np.polynomial.legendre.leggauss(MSIS_AP_LATITUDES)
+    lat = np.degrees(np.arcsin(x))
+    lon = np.arange(MSIS_LONGITUDES) * (360.0 / MSIS_LONGITUDES)
+    ln_rho = np.zeros((fluxes.size, aps.size))
+    for i, fa in enumerate(fluxes):
+        total = np.zeros(aps.size)
+        for day in MSIS_ANNUAL_DAYS:  # one call per day of the year: the Ap values as "dates"
+            when = np.full(aps.size, np.datetime64("2001-01-01T00:00") + np.timedelta64(day - 1, "D"))
+            out = pymsis.calculate(when, lon, lat, np.array([MSIS_AP_REFERENCE_KM]),
+                                   np.full(aps.size, fa), np.full(aps.size, fa),
+                                   np.repeat(aps[:, None], 7, axis=1), version=2.1)
+            rho = out[:, :, :, 0, pymsis.Variable.MASS_DENSITY].astype(np.float64)
+            total += np.einsum("dij,j->d", rho, 0.5 * w) / lon.size
+        ln_rho[i] = np.log(total / len(MSIS_ANNUAL_DAYS))
+    u = np.log(fluxes)
+
+    def ln_density(fa, a):
+        s_ = np.clip((np.log(fa) - u[0]) / (u[1] - u[0]), 0.0, u.size - 1.0)
+        i = np.minimum(s_.astype(int), u.size - 2)
+        t = s_ - i
+        j = np.clip(np.searchsorted(aps, a, side="right") - 1, 0, aps.size - 2)
+        v = np.clip((a - aps[j]) / (aps[j + 1] - aps[j]), 0.0, 1.0)
+        lo = ln_rho[i, j] * (1.0 - v) + ln_rho[i, j + 1] * v
+        hi = ln_rho[i + 1, j] * (1.0 - v) + ln_rho[i + 1, j + 1] * v
+        return lo * (1.0 - t) + hi * t
+
+    q = np.ones(f.size)
+    q[ok] = np.exp(ln_density(f[ok], daily[ok]) - ln_density(f[ok], np.full(int(ok.sum()), float(ap))))
+    out = np.log(np.convolve(q, np.ones(MSIS_AP_WINDOW_DAYS) / MSIS_AP_WINDOW_DAYS, mode="valid"))
     out.setflags(write=False)
     return out
 

@@ -28,6 +28,7 @@ from .scenario import (
     SIZE_KEYS,
     Scenario,
     ScenarioError,
+    geomagnetic_history,
     history_activity,
     msis_activity,
     msis_history,
@@ -65,6 +66,8 @@ class Config(NamedTuple):
     msis: tuple | None = None
     # atmosphere "msis" with activity "history": (start date YYYY-MM-DD, Ap)
     msis_history: tuple | None = None
+    # with it, whether the density follows the file's daily Ap (atmosphere.geomagnetic)
+    msis_ap_history: bool = False
 
 
 class Params(NamedTuple):
@@ -130,6 +133,7 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
         analytic_order=int(v["solver.analytic_order"]),
         msis=msis_activity(v) if v["atmosphere.model"] == "msis" and not history else None,
         msis_history=msis_history(v) if history else None,
+        msis_ap_history=bool(history and geomagnetic_history(v)),
     )
     # The activity keys are static (in the config): they select a table, they are not traced.
     values = {k: float(x) for k, x in v.items()
@@ -162,19 +166,24 @@ def msis_atmosphere(config: Config, r1_km):
     return atm, ln_rho1
 
 
-def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent=0.0):
+def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent=0.0,
+                            flux_curvature=0.0):
     """The msis law driven by the flux history of ``config.msis_history``, and ``ln rho1``.
 
     The 81-day mean flux of the space-weather file from the history's date on
     (:func:`satdrag_jax.atmosphere.flux_history`), the profiles tabulated at the lattice
     fluxes that cover it (:func:`~satdrag_jax.atmosphere.msis_flux_nodes`; cached), the daily
-    F10.7 taken equal to the mean and Ap fixed.
+    F10.7 taken equal to the mean and Ap fixed; with ``config.msis_ap_history`` the density is
+    also multiplied by the response to the file's daily Ap
+    (:func:`~satdrag_jax.atmosphere.ap_log_factor_history`, cached).
 
     Args:
         config: a :class:`Config` with ``msis_history = (date, ap)``.
         r1_km: the drag radius, km (traceable).
         start_days: the run starts this many days after 00:00 UT of the date (traceable).
         flux_exponent: the correction ``(F / F(0))**flux_exponent`` to NRLMSIS's density
+            (traceable; 0: none).
+        flux_curvature: its second order, the factor ``exp(flux_curvature ln(F / F(0))**2)``
             (traceable; 0: none).
 
     Returns:
@@ -184,15 +193,23 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
     Raises:
         ScenarioError: if the optional package pymsis is not installed.
     """
-    from .atmosphere import ActivityLogSpline, flux_history, msis_activity_table, msis_flux_nodes
+    from .atmosphere import (
+        ActivityLogSpline,
+        ap_log_factor_history,
+        flux_history,
+        msis_activity_table,
+        msis_flux_nodes,
+    )
 
     date, ap = config.msis_history
     flux = flux_history(date)
     try:
         table = msis_activity_table(msis_flux_nodes(float(flux.min()), float(flux.max())), ap)
+        factor = ap_log_factor_history(date, ap) if config.msis_ap_history else None
     except ImportError as exc:
         raise ScenarioError(f"atmosphere.model = 'msis': {exc}") from None
-    return ActivityLogSpline.from_table(table, flux, r1_km, start_days, flux_exponent)
+    return ActivityLogSpline.from_table(table, flux, r1_km, start_days, flux_exponent, factor,
+                                        flux_curvature)
 
 
 def build(values: dict, config: Config) -> Params:
@@ -220,7 +237,7 @@ def build(values: dict, config: Config) -> Params:
     if config.msis_history is not None:
         atmosphere, ln_rho1 = msis_history_atmosphere(
             config, r1, f.get("atmosphere.date_offset_days", 0.0),
-            f.get("atmosphere.flux_exponent", 0.0))
+            f.get("atmosphere.flux_exponent", 0.0), f.get("atmosphere.flux_curvature", 0.0))
     elif config.atmosphere == "msis":
         atmosphere, ln_rho1 = msis_atmosphere(config, r1)
     elif config.atmosphere == "exponential":

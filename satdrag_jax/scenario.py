@@ -33,6 +33,7 @@ class ScenarioError(ValueError):
 CONTROLS = ("none", "perigee-raise", "perigee-lower")
 ATMOSPHERES = ("exponential", "piecewise-exponential", "msis")
 ACTIVITIES = ("constant", "history")
+GEOMAGNETIC = ("constant", "history")
 METHODS = ("rk4", "adaptive", "collocation")
 
 # Mutually exclusive groups: exactly one member of the size group; eps or its three factors.
@@ -146,9 +147,19 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "date_offset_days": _Field(float, check=_range(0.0, None),
                                    doc="msis activity 'history': the run starts this many "
                                    "days after 00:00 UT of atmosphere.date (default 0)"),
+        "geomagnetic": _Field(str, check=_choice(GEOMAGNETIC),
+                              doc="msis activity 'history': 'constant' (default: Ap fixed at "
+                              "atmosphere.ap) or 'history' (the density also follows the daily "
+                              "Ap of the space-weather file, its response averaged over 81 "
+                              "days; atmosphere.ap where the file has no daily Ap)"),
         "flux_exponent": _Field(float, check=_range(-10.0, 10.0),
                                 doc="msis activity 'history': the density is NRLMSIS's times "
                                 "(F10.7a / its value at the start)**flux_exponent (default 0)"),
+        "flux_curvature": _Field(float, check=_range(-10.0, 10.0),
+                                 doc="msis activity 'history': with u = ln(F10.7a / its value at "
+                                 "the start), the density is also multiplied by "
+                                 "exp(flux_curvature u^2), the second order of flux_exponent "
+                                 "(default 0)"),
     },
     "vehicle": {
         "eps": _Field(float, check=_NONNEG, doc="small parameter rho1*r1*S/(2m), eq. (1.4)"),
@@ -495,7 +506,8 @@ def _check_activity(values: Mapping[str, Any]) -> None:
         raise ScenarioError(f"atmosphere.activity = {activity!r}: needs atmosphere.model = "
                             f"'msis' (it is {values['atmosphere.model']!r})")
     if not history_activity(values):
-        for key in ("atmosphere.date_offset_days", "atmosphere.flux_exponent"):
+        for key in ("atmosphere.date_offset_days", "atmosphere.flux_exponent",
+                    "atmosphere.flux_curvature", "atmosphere.geomagnetic"):
             if key in values:
                 raise ScenarioError(f"{key}: only with atmosphere.activity = 'history'")
         return
@@ -515,11 +527,17 @@ def _check_activity(values: Mapping[str, Any]) -> None:
         raise ScenarioError(f"atmosphere.date = {date!r}: {exc}") from None
 
 
+def geomagnetic_history(values: Mapping[str, Any]) -> bool:
+    """Whether a flux-history msis scenario also follows the daily Ap (``atmosphere.geomagnetic``)."""
+    return values.get("atmosphere.geomagnetic", "constant") == "history"
+
+
 def msis_history(values: Mapping[str, Any]) -> tuple[str, float]:
     """The static part of a flux-history msis scenario: ``(atmosphere.date, Ap)``.
 
     Ap is ``atmosphere.ap``, or the moderate :data:`satdrag_jax.atmosphere.MSIS_DEFAULT_ACTIVITY`
-    value (15).
+    value (15): the Ap of the profile tables (with ``atmosphere.geomagnetic = "history"``, the
+    reference of the daily Ap's factor and its value where the file has no daily Ap).
     """
     from .atmosphere import MSIS_DEFAULT_ACTIVITY
 

@@ -73,6 +73,36 @@ def test_flux_history_reads_the_space_weather_file():
         A.flux_history("2041-01-01")
 
 
+def test_ap_factor_is_the_81_day_mean_density_response_to_the_daily_ap():
+    """``ap_log_factor_history``: ln of the centred 81-day mean of rho(Ap of the day) /
+    rho(fixed Ap), at 200 km, from the file's daily Ap. Checked on the window of 2003-11-15
+    (the October 2003 storms, daily Ap up to 204) against the same mean taken directly from
+    msis_global_mean (64 latitudes, each day's own F10.7a): the grid (16 latitudes, linear
+    in ln F10.7a and in Ap) is within 2e-4 of it (measured 2.6e-6 there, 3.9e-5 on 2009-06-01,
+    6.9e-6 on 2017-09-10); after the file's daily Ap
+    ends (2023-06-29) the factor is 1; it is read-only and on the flux history's days."""
+    date, ap = "2000-01-02", 10.0
+    s = A.ap_log_factor_history(date, ap)
+    f = A.flux_history(date)
+    assert s.shape == f.shape and np.all(np.isfinite(s)) and not s.flags.writeable
+    start = datetime.date(2000, 1, 2)
+    day = (datetime.date(2003, 11, 15) - start).days
+    half = A.MSIS_AP_WINDOW_DAYS // 2
+    rows = dict(zip(*A._space_weather()))
+    q = []
+    for k in range(day - half, day + half + 1):
+        row = rows[(start + datetime.timedelta(days=k)).isoformat()]
+        alt = np.array([A.MSIS_AP_REFERENCE_KM])
+        num = A.msis_global_mean(alt, f[k], f[k], float(row["ap_avg"]))[0]
+        q.append(num / A.msis_global_mean(alt, f[k], f[k], ap)[0])
+    direct = np.log(np.mean(q))
+    assert direct > 0.03  # the storms: the density well above Ap = 10's
+    assert abs(s[day] - direct) < 2e-4, (s[day], direct)
+    late = (datetime.date(2023, 6, 29) - start).days + half + 1
+    assert np.all(s[late:] == 0.0)
+    assert np.any(s[:late] != 0.0)
+
+
 def test_flux_nodes_are_the_lattice_and_cover_the_range():
     nodes = A.msis_flux_nodes(65.8, 231.9)
     assert nodes[0] <= 65.8 < nodes[1] and nodes[-2] < 231.9 <= nodes[-1]
@@ -128,6 +158,30 @@ def test_a_constant_flux_is_the_static_profile(table):
         np.testing.assert_allclose(np.asarray(got.slope_nodes), np.asarray(ref.slope_nodes),
                                    rtol=1e-13)
     assert abs(float(ln_rho1) - (static.ln_rho[0] - float(ref.ln_rho_nodes[0]))) < 1e-12
+
+
+def test_a_daily_factor_multiplies_the_density_at_every_height(table):
+    """``ln_factor_days`` (the geomagnetic factor) multiplies the density at every height,
+    linearly in time between day centres like the flux, leaves the scale height alone, is
+    normalised into rho1 at the start, and must have the history's shape."""
+    flux = np.array([90.0, 110.0, 130.0])
+    plain, ln1 = ActivityLogSpline.from_table(table, flux, R1, 0.25)
+    g = np.array([0.02, -0.05, 0.03])
+    law, ln1g = ActivityLogSpline.from_table(table, flux, R1, 0.25, 0.0, g)
+    day = float(hours_to_tau(24.0, R1))
+    r = jnp.linspace(0.99, 1.2, 5)
+    centres = [0.5, 1.5, 2.5]  # days after 00:00 UT of day 0
+    g_start = np.interp(0.25, centres, g)  # the start, before day 0's centre: held at g[0]
+    assert abs(float(ln1g - ln1) - g_start) < 1e-13
+    for x in (0.5, 1.1, 1.5, 2.0, 3.0):
+        tau = (x - 0.25) * day
+        expected = np.interp(x, centres, g) - g_start
+        ratio = np.asarray(law.at(tau).density(r) / plain.at(tau).density(r))
+        np.testing.assert_allclose(ratio, np.exp(expected), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(law.at(tau).scale_height(r)),
+                                   np.asarray(plain.at(tau).scale_height(r)), rtol=1e-11)
+    with pytest.raises(ValueError, match="ln_factor_days: shape"):
+        ActivityLogSpline.from_table(table, flux, R1, 0.0, 0.0, g[:2])
 
 
 def _laplace_final(prm, config):
@@ -207,8 +261,9 @@ def test_density_follows_the_flux_and_is_differentiable_in_time(kosmos_prm):
 def test_the_flux_exponent_scales_the_density_by_a_power_of_the_flux(kosmos_prm):
     _, config, values, _ = kosmos_prm
     beta = 0.7
-    plain = params.build({**values, "atmosphere.flux_exponent": 0.0}, config).atmosphere
-    tilted = params.build({**values, "atmosphere.flux_exponent": beta}, config).atmosphere
+    flat = {**values, "atmosphere.flux_curvature": 0.0}
+    plain = params.build({**flat, "atmosphere.flux_exponent": 0.0}, config).atmosphere
+    tilted = params.build({**flat, "atmosphere.flux_exponent": beta}, config).atmosphere
     r = jnp.linspace(0.99, 1.2, 5)
     day = hours_to_tau(24.0, values["atmosphere.r1_km"])
     f0 = float(plain.flux(0.0))
@@ -217,6 +272,15 @@ def test_the_flux_exponent_scales_the_density_by_a_power_of_the_flux(kosmos_prm)
         expected = (float(plain.flux(tau)) / f0) ** beta
         np.testing.assert_allclose(ratio, expected, rtol=1e-12)
     assert abs(float(tilted.at(0.0).density(1.0)) - 1.0) < 1e-13  # rho1 does not move
+    # The curvature: the factor exp(beta u + gamma u^2), u = ln(F / F(0)).
+    gamma = -0.8
+    bent = params.build({**values, "atmosphere.flux_exponent": beta,
+                         "atmosphere.flux_curvature": gamma}, config).atmosphere
+    for tau in (0.0, 700.0 * day, 3000.0 * day):
+        u = np.log(float(plain.flux(tau)) / f0)
+        ratio = np.asarray(bent.at(tau).density(r) / plain.at(tau).density(r))
+        np.testing.assert_allclose(ratio, np.exp(beta * u + gamma * u * u), rtol=1e-12)
+    assert abs(float(bent.at(0.0).density(1.0)) - 1.0) < 1e-13
 
 
 def test_invariants_no_drag_and_the_energy_only_falls(kosmos_prm):
@@ -267,10 +331,17 @@ def test_scenario_keys_validate():
         ({"atmosphere.model": "msis", "atmosphere.date_offset_days": 1.0}, "only with"),
         ({**base, "atmosphere.activity": "daily"}, "must be one of 'constant', 'history'"),
         ({**base, "atmosphere.date_offset_days": -1.0}, "must be in"),
+        ({"atmosphere.model": "msis", "atmosphere.geomagnetic": "history"}, "only with"),
+        ({"atmosphere.model": "msis", "atmosphere.flux_curvature": -0.5}, "only with"),
+        ({**base, "atmosphere.flux_curvature": 11.0}, "must be in"),
+        ({**base, "atmosphere.geomagnetic": "daily"}, "must be one of 'constant', 'history'"),
     )
     for overrides, words in cases:
         with pytest.raises(ScenarioError, match=words):
             sd.load_scenario("paper-1", **overrides)
+    assert not config.msis_ap_history
+    config, _ = params.split(sd.load_scenario("paper-1", **base, **{"atmosphere.geomagnetic": "history"}))
+    assert config.msis_ap_history and config.msis_history == ("2000-01-02", 15.0)
     # A constant activity stays the static table (and the key may be given).
     config, _ = params.split(sd.load_scenario("paper-1-msis", **{"atmosphere.activity": "constant"}))
     assert config.msis == (150.0, 150.0, 15.0, None) and config.msis_history is None
@@ -278,20 +349,21 @@ def test_scenario_keys_validate():
 
 @slow_tier
 def test_kosmos482_follows_the_observed_decay_far_closer_than_the_exponential():
-    """The packaged eps and flux exponent (the fit's, averaged model) against the 2000-2025
-    TLEs: rms timing residual (span weights) measured 46.7 days, max 80 days, against
-    hundreds of days for the constant exponential fit (kosmos482). Issue 10's target, 30
-    days, is not met: what is left is systematic (the model early by 55-80 days in 2021-2023,
-    after the deep minima of 2008-2009 and 2019-2020; 73 days late on 2025-01-02, where the
-    activity is the May 2023 forecast, which cycle 25 exceeded), for the density-history fit
-    (item 3). The fit itself returns the packaged values; Levenberg-Marquardt ends at the
-    solver's noise floor ("no step lowers the cost") short of the 1e-10 decrement test."""
+    """The packaged eps, flux exponent and flux curvature (the fit's, averaged model, with the
+    daily Ap's response) against the 2000-2025 TLEs: rms timing residual (span weights)
+    measured 15.0 days (16.6 with equal weights), max 30.2 days, against hundreds of
+    days for the constant exponential fit (kosmos482): issue 10's target, 30 days, is met.
+    Without the flux curvature (eps and flux exponent fitted) it was 45.1 days, and 46.7
+    without the daily Ap too. The largest residuals are 2023-01-02 (-30 days) and 2025-01-02
+    (+28 days, where the activity is the May 2023 forecast, which cycle 25 exceeded). The fit
+    itself returns the packaged values; Levenberg-Marquardt ends at the solver's noise floor
+    ("no step lowers the cost") short of the 1e-10 decrement test."""
     obs = sd.load_observations(KOSMOS)
     msis = F.timing_residuals(F.fit_scenario(obs, "kosmos482-msis"), obs, "averaged")
     exp = F.timing_residuals(F.fit_scenario(obs, "kosmos482"), obs, "averaged")
-    assert msis.rms_days < 50.0 and msis.max_abs_days < 100.0, msis
-    assert exp.rms_days > 300.0 and exp.rms_days > 5.0 * msis.rms_days, exp
-    keys = ("vehicle.eps", "atmosphere.flux_exponent")
+    assert msis.rms_days <= 30.0 and msis.max_abs_days < 40.0, msis
+    assert exp.rms_days > 300.0 and exp.rms_days > 10.0 * msis.rms_days, exp
+    keys = ("vehicle.eps", "atmosphere.flux_exponent", "atmosphere.flux_curvature")
     res = F.fit(obs, "kosmos482-msis", params=keys, model="averaged")
     packaged = sd.load_scenario("kosmos482-msis")
     for k in keys:
