@@ -15,14 +15,17 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-_REFINE_ITERATIONS = 12
+# Regula-falsi iterations locating the event in an RK4 step. A root next to a flat end (a
+# re-entry from 1e-9 km above the surface, at perigee) needs a few stalled iterations first
+# (_bracket_point): 12 left its time 2e-3 off, 16 converge it.
+_REFINE_ITERATIONS = 16
 
 
 class Segment(NamedTuple):
@@ -64,13 +67,97 @@ def rk4_step(f: Callable, x, y, h, args):
     return y + h * acc
 
 
+class _Bracket(NamedTuple):
+    """A bracket ``[a, b]`` of a root of ``g`` (``g(a) > 0 >= g(b)``, either end the lower).
+
+    Attributes:
+        a, b: the ends.
+        ga, gb: the values regula falsi interpolates, ``g`` there as modified by the Illinois
+            rule (halved at an end kept twice in a row).
+        ta, tb: the true values ``g(a)``, ``g(b)``.
+        side: which end the last point replaced (1: ``a``, -1: ``b``, 0: none yet).
+        stalled: whether the last point, on the side of the end it replaced, left ``|g|``
+            above half its value there (regula falsi made little progress).
+        width0: the width of the initial bracket.
+    """
+
+    a: jnp.ndarray
+    ga: jnp.ndarray
+    b: jnp.ndarray
+    gb: jnp.ndarray
+    ta: jnp.ndarray
+    tb: jnp.ndarray
+    side: jnp.ndarray
+    stalled: jnp.ndarray
+    width0: jnp.ndarray
+
+
+#: Truncation of a stalled regula-falsi point towards the midpoint, ``kappa w^2 / w0`` for a
+#: bracket of width ``w`` (initially ``w0``): the ITP method's (Oliveira & Takahashi 2020).
+_TRUNCATION = 0.1
+
+
+def _bracket(a, ga, b, gb) -> _Bracket:
+    """The bracket ``[a, b]`` with the true values ``ga = g(a) > 0 >= gb = g(b)``."""
+    width = jnp.abs(b - a)
+    return _Bracket(a, ga, b, gb, ga, gb, jnp.array(0), jnp.array(False),
+                    jnp.where(width > 0.0, width, 1.0))
+
+
+def _bracket_point(c: _Bracket):
+    """The next point to try in a bracket: Illinois regula falsi, moved towards the midpoint
+    after a stall.
+
+    A root next to an end where ``g`` is nearly flat (the perigee radius falling from its
+    stationary value at perigee, as ``g0 - c s^3``) puts every regula-falsi point next to
+    that end, and the Illinois halving gains only a factor 2 per iteration on the ratio
+    ``|g1 / g0|``: from 1e-9 km above the surface at perigee (ratio 1e7), 12 iterations left
+    the bracket at [1.7e-4, 1] step lengths about a root at 4.4e-3, and the Newton step of
+    :func:`locate_event`, from the flat end, landed at 0.98, 11 m below the surface. After
+    a stall the point is moved by ``kappa w^2 / w0`` towards the midpoint (at most to it),
+    which reaches the root's scale in a few iterations; where regula falsi converges (no
+    stall), it is untouched.
+    """
+    lo, hi = jnp.minimum(c.a, c.b), jnp.maximum(c.a, c.b)
+    denom = c.ga - c.gb
+    s = jnp.where(denom != 0.0, (c.a * (-c.gb) + c.b * c.ga) / jnp.where(denom != 0.0, denom, 1.0),
+                  0.5 * (c.a + c.b))
+    mid, width = 0.5 * (lo + hi), hi - lo
+    shift = jnp.where(c.stalled, _TRUNCATION * width * width / c.width0, 0.0)
+    s = s + jnp.sign(mid - s) * jnp.minimum(shift, jnp.abs(mid - s))
+    return jnp.clip(s, lo, hi)
+
+
+def _bracket_update(c: _Bracket, s, gm) -> _Bracket:
+    """The bracket after trying the point ``s``, where ``g = gm``."""
+    left = gm > 0.0  # the root lies between s and b
+    # Illinois: halve the value kept at the end that stays twice in a row.
+    return _Bracket(
+        a=jnp.where(left, s, c.a),
+        ga=jnp.where(left, gm, jnp.where(c.side == -1, 0.5 * c.ga, c.ga)),
+        b=jnp.where(left, c.b, s),
+        gb=jnp.where(left, jnp.where(c.side == 1, 0.5 * c.gb, c.gb), gm),
+        ta=jnp.where(left, gm, c.ta), tb=jnp.where(left, c.tb, gm),
+        side=jnp.where(left, 1, -1),
+        stalled=jnp.abs(gm) > 0.5 * jnp.abs(jnp.where(left, c.ta, c.tb)),
+        width0=c.width0,
+    )
+
+
+def _bracket_best(c: _Bracket):
+    """The end of the bracket where ``|g|`` is the smaller, by the true values (the Illinois
+    ones of an end kept several times are halved, and no longer say how near it is)."""
+    return jnp.where(jnp.abs(c.ta) < jnp.abs(c.tb), c.a, c.b)
+
+
 def locate_event(step: Callable, g: Callable, y0, h, iterations: int = _REFINE_ITERATIONS):
     """The fraction of a step at which ``g`` crosses zero, and the state there.
 
     ``step(y0, s)`` advances ``y0`` by ``s`` (``0 <= s <= h``); ``g(step(y0, 0)) > 0 >=
-    g(step(y0, h))``. The root is bracketed and refined by the Illinois variant of regula falsi,
-    then polished by one Newton step written so that its derivative with respect to anything
-    ``y0`` or ``step`` depends on is the implicit-function derivative ``-g_param / g_s``.
+    g(step(y0, h))``. The root is bracketed and refined by the Illinois variant of regula falsi
+    (safeguarded against stalls, :func:`_bracket_point`), then polished by one Newton step
+    written so that its derivative with respect to anything ``y0`` or ``step`` depends on is
+    the implicit-function derivative ``-g_param / g_s``.
 
     Returns:
         ``(s, y)``: the step length to the event and the state at the event.
@@ -83,25 +170,13 @@ def locate_event(step: Callable, g: Callable, y0, h, iterations: int = _REFINE_I
     g1 = gs(h)
 
     def body(_, c):
-        a, ga, b, gb, side = c
-        denom = ga - gb
-        s = jnp.where(denom != 0.0, (a * (-gb) + b * ga) / jnp.where(denom != 0.0, denom, 1.0), 0.5 * (a + b))
-        s = jnp.clip(s, jnp.minimum(a, b), jnp.maximum(a, b))
-        gm = gs(s)
-        left = gm > 0.0  # root lies in [s, b]
-        # Illinois: halve the function value kept at the end that stays twice in a row.
-        new_a = jnp.where(left, s, a)
-        new_ga = jnp.where(left, gm, jnp.where(side == -1, 0.5 * ga, ga))
-        new_b = jnp.where(left, b, s)
-        new_gb = jnp.where(left, jnp.where(side == 1, 0.5 * gb, gb), gm)
-        new_side = jnp.where(left, 1, -1)
-        return new_a, new_ga, new_b, new_gb, new_side
+        s = _bracket_point(c)
+        return _bracket_update(c, s, gs(s))
 
-    a, ga, b, gb, _ = lax.fori_loop(
-        0, iterations, body, (jnp.zeros_like(h), g0, h, g1, jnp.array(0))
-    )
-    a, ga, b, gb = (lax.stop_gradient(v) for v in (a, ga, b, gb))
-    s_c = jnp.where(jnp.abs(ga) < jnp.abs(gb), a, b)
+    c = lax.fori_loop(0, iterations, body, _bracket(jnp.zeros_like(h), g0, h, g1))
+    c = jax.tree_util.tree_map(lax.stop_gradient, c)
+    a, b = c.a, c.b
+    s_c = _bracket_best(c)
     # The value keeps its dependence on parameters; the slope in s is held fixed, so the
     # derivative of s is -g_param / g_s (implicit-function theorem) and s itself moves by a
     # last Newton correction.
@@ -170,17 +245,68 @@ def rk4_segment(f: Callable, x0, x1, y0, n: int, args, event: Callable | None = 
     return Segment(x_end, y_end, hit)
 
 
+@functools.cache
+def _bracketed_root_finder_class():
+    """The optimistix root finder of :func:`_bracketed_root_finder` (built on first use:
+    optimistix is imported only with diffrax)."""
+    import optimistix as optx
+
+    class BracketedRoot(optx.AbstractRootFinder):
+        """Root of a scalar function in ``[lower, upper]`` (``options``), where it changes sign
+        from positive to non-positive: :func:`_bracket_point` iterations until the bracket is
+        narrower than ``atol + rtol |y|`` (or ``g`` is zero at an end)."""
+
+        rtol: float
+        atol: float
+        norm: ClassVar[Callable] = jnp.abs
+
+        def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+            lower = jnp.asarray(options["lower"], f_struct.dtype)
+            upper = jnp.asarray(options["upper"], f_struct.dtype)
+            return _bracket(lower, fn(lower, args)[0], upper, fn(upper, args)[0])
+
+        def step(self, fn, y, args, options, state, tags):
+            s = _bracket_point(state)
+            gm, aux = fn(s, args)
+            state = _bracket_update(state, s, gm)
+            return _bracket_best(state), state, aux
+
+        def terminate(self, fn, y, args, options, state, tags):
+            narrow = jnp.abs(state.b - state.a) <= self.atol + self.rtol * jnp.abs(y)
+            # A zero at the end y stands on (diffrax starts y at the step's end, where the
+            # members of a batch without an event have their root: it stops them at once).
+            best = _bracket_best(state)
+            zero = (jnp.minimum(jnp.abs(state.ta), jnp.abs(state.tb)) == 0.0) & (y == best)
+            return narrow | zero, optx.RESULTS.successful
+
+        def postprocess(self, fn, y, aux, args, options, state, tags, result):
+            return y, aux, {}
+
+    return BracketedRoot
+
+
+def _bracketed_root_finder(rtol: float, atol: float):
+    """A bracketed root finder for diffrax's events: the safeguarded Illinois iteration of
+    :func:`locate_event` on ``[lower, upper]``, the step in which the event changed sign, to a
+    bracket narrower than ``atol + rtol |t|`` (``t`` in the units of the independent
+    variable). Unlike Newton's method it stays in the step, and on a minimum of stop
+    functions it finds the crossing of the minimum (the stop reached first), whichever branch
+    each iterate falls on."""
+    return _bracketed_root_finder_class()(rtol=rtol, atol=atol)
+
+
 def adaptive_segment(
     f: Callable, x0, x1, y0, args, event: Callable | None = None, rtol=1e-11, atol=1e-13,
     max_steps: int = 4096,
 ) -> Segment:
     """Integrate ``dy/dx = f`` from ``x0`` to ``x1`` with diffrax's adaptive Dopri8 solver.
 
-    The event, if given, is located by diffrax's Newton root finder on the solver's dense
-    output (order 7), so the endpoint has the accuracy of the tolerances.
+    The event, if given, is located on the solver's dense output (order 7) inside the step
+    where it crossed, by a bracketed root finder (:func:`_bracketed_root_finder`), so the
+    endpoint has the accuracy of the tolerances; its derivative is the implicit-function one
+    (optimistix's implicit adjoint).
     """
     import diffrax
-    import optimistix as optx
 
     term = diffrax.ODETerm(lambda x, y, a: f(x, y, a))
     length = x1 - x0
@@ -188,9 +314,15 @@ def adaptive_segment(
     end = jnp.where(nonempty, x1, x0 + 1.0)  # a dummy span for an empty segment
     kwargs = {}
     if event is not None:
-        kwargs["event"] = diffrax.Event(
-            lambda t, y, args, **kw: event(y), root_finder=optx.Newton(rtol=1e-13, atol=1e-15)
-        )
+        # The event is the minimum of several stop functions, kinked where two cross. Newton's
+        # method on it follows the slope of whichever branch is the smaller at its iterate:
+        # started where another branch than the crossing one was (the re-entry function,
+        # flat along a drag arc), it left the root and came back a wrong point (a time stop
+        # 0.15 h late). A bracket of the crossing in the step holds the root of the minimum,
+        # i.e. of the stop that crossed first, whatever the branches. The bracket's width
+        # bounds the error: it is closed to a few ulps of L.
+        kwargs["event"] = diffrax.Event(lambda t, y, args, **kw: event(y),
+                                        root_finder=_bracketed_root_finder(rtol=1e-15, atol=1e-18))
     sol = diffrax.diffeqsolve(
         term, diffrax.Dopri8(), x0, end, (end - x0) / 16.0, y0, args=args,
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),

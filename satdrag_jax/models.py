@@ -54,9 +54,11 @@ class Result(NamedTuple):
     Attributes:
         status: 0 stopped (a stop condition reached), 1 reentered (perigee below the Earth's
             surface), 2 step_limit, 3 invalid (see :data:`STATUS_NAMES`).
-        revolutions: true-anomaly turns since the start, ``(theta_end - theta0) / (2 pi)``
-            ("exact"); the mean count ``int dtau / T`` (1.11) for the averaged models; NaN
-            for "analytic".
+        revolutions: turns of the in-plane longitude ``L = sigma + theta`` since the start,
+            ``(L_end - L0) / (2 pi)`` ("exact"): the true-anomaly turns plus those of the line
+            of apsides (small on an eccentric orbit, 6e-5 in paper-1's 530 revolutions;
+            undefined at ``e = 0``); the mean count ``int dtau / T`` (1.11) for the averaged
+            models; NaN for "analytic".
         t_hours: time at the end, hours.
         e: eccentricity at the end.
         p_km: focal parameter, km.
@@ -186,8 +188,11 @@ def _final_to_result(final: _prop.Final, prm: Params) -> Result:
     y = final.y
     history = None if final.history is None else _history_dict(final.history, prm.r1_km)
     lp = jnp.minimum(_lambda_p(_initial_y(prm), prm), _lambda_p(y, prm))
+    # Turns of L, not of theta = L - sigma: on a nearly circular orbit (e below ~1e-5) the
+    # osculating line of apsides wanders (by 4 turns in 16 revolutions at e0 = 0), and the
+    # true-anomaly count with it; L, the integration variable, is defined at any e.
     return _result(
-        prm, final.status, (final.L - final.sigma - prm.theta0) / (2.0 * jnp.pi), y[TAU],
+        prm, final.status, (final.L - _prop.initial_state(prm)[1]) / (2.0 * jnp.pi), y[TAU],
         eccentricity(y), y[P], final.sigma, y[INC], y[NODE], final.sigma + y[DELTA], lp,
         jnp.array(True), history,
     )

@@ -4,8 +4,9 @@ Both models replace the fast revolution by its mean, so the state changes on the
 scale ``tau ~ 1/eps`` and a few dozen adaptive steps cover a lifetime that the exact model
 needs hundreds of revolutions for. The state is the exact model's vector (see
 :mod:`satdrag_jax.dynamics.exact`) plus the revolution count ``N`` with ``dN/dtau = 1/T``
-(1.11): the mean number of revolutions, which differs from the exact true-anomaly count by
-less than one (the fast phase of the first approximation is accurate to ``O(1)``, section 1).
+(1.11): the mean number of revolutions, which differs from the exact model's count (turns of
+the longitude ``L``) by less than one (the fast phase of the first approximation is accurate
+to ``O(1)``, section 1).
 
 The solver is the adaptive Dormand-Prince 5(4) of :func:`satdrag_jax.integrate.solve_adaptive`
 under ``solver.averaged_rtol``; the stops are an event located inside the step where it

@@ -129,9 +129,6 @@ def test_laplace_tiny_nonzero_eccentricity_runs_or_says_invalid():
             contract("laplace", r, j)
 
 
-@pytest.mark.xfail(strict=True, reason="bug (propagate.py / models.py): the exact model's "
-                   "'revolutions' counts true-anomaly turns; below e ~ 1e-5 the osculating "
-                   "perigee wanders and the count is off by 4 of 16 revolutions")
 def test_exact_revolutions_of_a_circular_orbit():
     ex, av = group("exact", "circular"), group("averaged", "circular")
     period_h = 2 * math.pi * math.sqrt((6378.137 + 200.0) ** 3 / MU_KM3_S2) / 3600.0
@@ -312,12 +309,7 @@ EXTREMES = {  # key: values inside the schema's ranges
 SLOW_ONLY = {"stop.days": [1e6, 1e300]}
 
 # Where the contract fails today (strict xfails; the reason names the bug).
-KNOWN = {
-    ("exact", "orbit.hp0_km", 1e-9): (
-        "bug (propagate.py): from a perigee 1e-9 km above the surface (at perigee) the re-entry "
-        "is reported 0.0078 h later with the perigee 11 m below the surface, not located; from "
-        "1 m above it is located, at 0.0034 h"),
-}
+KNOWN: dict[tuple[str, str, float], str] = {}
 
 
 def _extreme_cases():

@@ -494,11 +494,6 @@ def test_variant_batch_members_are_independent(variant, data):
     _independent(lambda ms: run_members(model, ms, static), members, "revolutions")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the adaptive exact solver locates a stop as the root of min(stop functions) by diffrax's "
-    "Newton iteration (integrate.adaptive_segment, propagate._events); started where another "
-    "branch of the min is the smaller (here the re-entry one, rp - R_E, flat along the arc), "
-    "Newton leaves it and returns a wrong point: the time stop 0.15 h (9 min) late"))
 def test_adaptive_time_stop_inside_a_drag_arc_is_exact():
     """A time stop that falls inside a drag arc, adaptive solver, law (2.9) (found by random
     members of the variant; c1 = 0 fails alike, so the lift is not the cause). The same
