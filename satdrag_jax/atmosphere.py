@@ -687,10 +687,12 @@ class ActivityLogSpline(NamedTuple):
 
     @classmethod
     def from_table(cls, table: ActivityTable, flux_days, r1_km, start_days=0.0,
-                   flux_exponent=0.0, ln_factor_days=None, flux_curvature=0.0):
-        """The law for a daily flux history, normalised at ``r1`` at the start.
+                   flux_exponent=0.0, ln_factor_days=None, flux_curvature=0.0,
+                   reference_days=None):
+        """The law for a daily flux history, normalised at ``r1`` at the reference time.
 
-        Traceable in ``r1_km``, ``start_days``, ``flux_exponent`` and ``flux_curvature``.
+        Traceable in ``r1_km``, ``start_days``, ``flux_exponent``, ``flux_curvature`` and
+        ``reference_days``.
 
         Args:
             table: the :class:`ActivityTable` (its fluxes must cover the history's).
@@ -702,9 +704,14 @@ class ActivityLogSpline(NamedTuple):
             ln_factor_days: ``ln`` of a density factor on the same days as ``flux_days``,
                 ``(k,)`` (:func:`ap_log_factor_history`), or ``None`` (none).
             flux_curvature: ``gamma``, the factor ``exp(gamma ln(F / F(0))**2)``.
+            reference_days: the time, days after 00:00 UT of day 0, at which the density is
+                normalised and the flux corrections are 1 (``F(0)`` above is the flux then);
+                ``None``: the start. A run started later in the same history (a prediction
+                from the last observation) keeps the density of the run it continues by
+                keeping the reference.
 
         Returns:
-            ``(law, ln_rho1)``: the law, and ``ln`` of ``rho(r1)`` (kg/m^3) at the start.
+            ``(law, ln_rho1)``: the law, and ``ln`` of ``rho(r1)`` (kg/m^3) at the reference time.
         """
         from .constants import HOURS_PER_DAY, R_E_KM, hours_to_tau
 
@@ -728,10 +735,11 @@ class ActivityLogSpline(NamedTuple):
                 raise ValueError(f"ln_factor_days: shape {factor.shape}, the flux history's is "
                                  f"{law.flux_nodes.shape}")
             law = law._replace(ln_factor_nodes=factor)
-        law = law._replace(u_start=jnp.log(law.flux(0.0)))
+        tau_ref = 0.0 if reference_days is None else (reference_days - start_days) * day
+        law = law._replace(u_start=jnp.log(law.flux(tau_ref)))
         # A constant shift of every node value commutes with the interpolation in u (the
         # Hermite basis sums to one, the u-slopes of a constant vanish): normalise once.
-        ln_rho1 = law.at(0.0).ln_density(1.0)
+        ln_rho1 = law.at(tau_ref).ln_density(1.0)
         return law._replace(ln_rho=law.ln_rho - ln_rho1), ln_rho1
 
     def _daily(self, nodes, tau):

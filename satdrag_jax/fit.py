@@ -959,6 +959,10 @@ def fit(
     if "atmosphere.date_offset_days" in values:  # the activity history at the last observation
         pred_values["atmosphere.date_offset_days"] = (values["atmosphere.date_offset_days"]
                                                       + float(obs.t_days[-1]))
+        # atmosphere.reference_offset_days stays the first observation's (fit_scenario): the
+        # same law as the fitted run's, eps and the flux corrections referred to that time.
+        # Referred to the last observation the density was renormalised there (Kosmos 482,
+        # 2025-01-02: by 1 / 0.813 with the former packaged fit) and the prediction early.
 
     def t_reentry(xx):
         t, status, _, _ = _call(model_fn, pred_values, keys, _to_value(xx[:n_keys], value0, is_log),
@@ -1169,6 +1173,9 @@ def fit_scenario(obs: Any, scenario: Any = None,
         else:
             overrides["atmosphere.date_offset_days"] = float(
                 sc.get("atmosphere.date_offset_days", 0.0))
+        # The density is normalised at the start, and stays so in the prediction from the
+        # last observation, which moves only the start.
+        overrides["atmosphere.reference_offset_days"] = overrides["atmosphere.date_offset_days"]
     return _build(sc.name, data, overrides)
 
 

@@ -167,7 +167,7 @@ def msis_atmosphere(config: Config, r1_km):
 
 
 def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent=0.0,
-                            flux_curvature=0.0):
+                            flux_curvature=0.0, reference_days=None):
     """The msis law driven by the flux history of ``config.msis_history``, and ``ln rho1``.
 
     The 81-day mean flux of the space-weather file from the history's date on
@@ -185,6 +185,8 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
             (traceable; 0: none).
         flux_curvature: its second order, the factor ``exp(flux_curvature ln(F / F(0))**2)``
             (traceable; 0: none).
+        reference_days: when the density is normalised and ``F(0)`` taken, days after
+            00:00 UT of the date (traceable; ``None``: ``start_days``).
 
     Returns:
         ``(ActivityLogSpline, ln_rho1)``: radii over ``r1``, densities over ``rho(r1)`` at the
@@ -209,7 +211,7 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
     except ImportError as exc:
         raise ScenarioError(f"atmosphere.model = 'msis': {exc}") from None
     return ActivityLogSpline.from_table(table, flux, r1_km, start_days, flux_exponent, factor,
-                                        flux_curvature)
+                                        flux_curvature, reference_days)
 
 
 def build(values: dict, config: Config) -> Params:
@@ -237,7 +239,8 @@ def build(values: dict, config: Config) -> Params:
     if config.msis_history is not None:
         atmosphere, ln_rho1 = msis_history_atmosphere(
             config, r1, f.get("atmosphere.date_offset_days", 0.0),
-            f.get("atmosphere.flux_exponent", 0.0), f.get("atmosphere.flux_curvature", 0.0))
+            f.get("atmosphere.flux_exponent", 0.0), f.get("atmosphere.flux_curvature", 0.0),
+            f.get("atmosphere.reference_offset_days"))
     elif config.atmosphere == "msis":
         atmosphere, ln_rho1 = msis_atmosphere(config, r1)
     elif config.atmosphere == "exponential":

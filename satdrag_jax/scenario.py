@@ -147,6 +147,14 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "date_offset_days": _Field(float, check=_range(0.0, None),
                                    doc="msis activity 'history': the run starts this many "
                                    "days after 00:00 UT of atmosphere.date (default 0)"),
+        "reference_offset_days": _Field(float, check=_range(0.0, None),
+                                        doc="msis activity 'history': the time (days after "
+                                        "00:00 UT of atmosphere.date) at which the density is "
+                                        "normalised (vehicle.eps is the ballistic parameter "
+                                        "times rho(r1) then) and the flux corrections are 1 "
+                                        "(default: the start, date_offset_days); a run that "
+                                        "continues another later in the same history keeps "
+                                        "that run's"),
         "geomagnetic": _Field(str, check=_choice(GEOMAGNETIC),
                               doc="msis activity 'history': 'constant' (default: Ap fixed at "
                               "atmosphere.ap) or 'history' (the density also follows the daily "
@@ -506,8 +514,9 @@ def _check_activity(values: Mapping[str, Any]) -> None:
         raise ScenarioError(f"atmosphere.activity = {activity!r}: needs atmosphere.model = "
                             f"'msis' (it is {values['atmosphere.model']!r})")
     if not history_activity(values):
-        for key in ("atmosphere.date_offset_days", "atmosphere.flux_exponent",
-                    "atmosphere.flux_curvature", "atmosphere.geomagnetic"):
+        for key in ("atmosphere.date_offset_days", "atmosphere.reference_offset_days",
+                    "atmosphere.flux_exponent", "atmosphere.flux_curvature",
+                    "atmosphere.geomagnetic"):
             if key in values:
                 raise ScenarioError(f"{key}: only with atmosphere.activity = 'history'")
         return

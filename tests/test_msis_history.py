@@ -184,6 +184,30 @@ def test_a_daily_factor_multiplies_the_density_at_every_height(table):
         ActivityLogSpline.from_table(table, flux, R1, 0.0, 0.0, g[:2])
 
 
+def test_a_run_started_later_with_the_reference_kept_has_the_same_density(table):
+    """``reference_days``: a law started 1.6 days into the history with the first run's
+    reference (0.25 d) is that run's law, shifted in time, with every correction (flux exponent
+    and curvature, daily factor) and rho1 the same; without the reference the density is
+    renormalised at the later start (the re-entry prediction from the last observation was
+    so)."""
+    flux = np.array([90.0, 110.0, 130.0, 125.0])
+    g = np.array([0.02, -0.05, 0.03, 0.01])
+    kw = dict(flux_exponent=0.3, ln_factor_days=g, flux_curvature=-0.8)
+    first, ln1 = ActivityLogSpline.from_table(table, flux, R1, 0.25, **kw)
+    later, ln1_later = ActivityLogSpline.from_table(table, flux, R1, 1.6, reference_days=0.25, **kw)
+    moved, _ = ActivityLogSpline.from_table(table, flux, R1, 1.6, **kw)
+    day = float(hours_to_tau(24.0, R1))
+    shift = (1.6 - 0.25) * day
+    r = jnp.linspace(0.99, 1.2, 5)
+    assert float(ln1_later) == pytest.approx(float(ln1), abs=1e-13)
+    for tau in (0.0, 0.4 * day, 1.3 * day, 2.2 * day):
+        np.testing.assert_allclose(np.asarray(later.at(tau).density(r)),
+                                   np.asarray(first.at(tau + shift).density(r)), rtol=1e-12)
+    # Renormalised at its own start instead: 1 at r1 there, where the first run is not.
+    assert float(moved.at(0.0).density(1.0)) == pytest.approx(1.0, abs=1e-13)
+    assert abs(float(first.at(shift).density(1.0)) - 1.0) > 0.01  # 0.981 here
+
+
 def _laplace_final(prm, config):
     def rates(y):
         return laplace.rates(y, prm, config.control, config.lateral)
