@@ -141,7 +141,7 @@ def _fail(res, bad, what):
     return f"{what}: {int(np.sum(bad))} member(s)\n" + "\n".join(rows)
 
 
-def _check_contract(model, res, time_stop_exact=True):
+def _check_contract(model, res):
     name = res["status_name"]
     bad = ~np.isin(name, ("stopped", "reentered"))
     assert not bad.any(), _fail(res, bad, "a valid short run must stop or re-enter")
@@ -157,8 +157,7 @@ def _check_contract(model, res, time_stop_exact=True):
         # The only stop before re-entry is the time stop: it ends exactly there.
         t_stop = 24.0 * res["in:stop.days"]
         bad = stopped & ~(np.abs(res["t_hours"] / t_stop - 1.0) <= 1e-12)
-        if time_stop_exact:
-            assert not bad.any(), _fail(res, bad, "time stop not at stop.days")
+        assert not bad.any(), _fail(res, bad, "time stop not at stop.days")
         reent = name == "reentered"
         # The event is located: the perigee is on the surface (not a step past it).
         bad = reent & ~((np.abs(res["hp_km"]) <= 1e-6) & (res["t_hours"] <= t_stop * (1 + 1e-12)))
@@ -474,12 +473,11 @@ def _check_switched_lift(control, res):
 @given(data=st.data())
 def test_physics_under_controls_atmospheres_solvers(variant, data):
     """test_physics's contract, eps = 0 and drag checks, and the switched laws' own
-    inequalities (_check_switched_lift), for each variant of tests/_hardening.py. The time
-    stop of the adaptive solver is not checked here:
-    test_adaptive_time_stop_inside_a_drag_arc_is_exact (a known bug)."""
+    inequalities (_check_switched_lift), for each variant of tests/_hardening.py, the time
+    stops of every solver exact."""
     model, static = VARIANTS[variant]
     res = run_members(model, data.draw(switched_batches(variant)), static)
-    _check_contract(model, res, time_stop_exact=dict(static).get("solver.method") != "adaptive")
+    _check_contract(model, res)
     _check_physics_free(res)
     _check_switched_lift(dict(static)["vehicle.control"], res)
 
