@@ -570,24 +570,14 @@ def as_function(scenario: Scenario | str, params: Sequence[str] = ("atmosphere.H
                     [v for v, fl in zip(vals, floating) if not fl])
 
         # The Jacobian column by column (a jvp per parameter, vmapped), with the primal solved
-        # alongside: jacfwd after a separate forward solve cost one solve more. The tangent is
-        # then linear in t by construction (jac @ t), which is what lets reverse mode
-        # transpose it.
+        # once alongside (it does not depend on the tangents): jacfwd after a separate
+        # forward solve cost one solve more. The tangent is then linear in t by construction
+        # (jac @ t), which is what lets reverse mode transpose it.
+        def push(v):
+            return jax.jvp(split, (x,), (v,), has_aux=True)
+
         eye = jnp.eye(x.shape[0], dtype=x.dtype)
-        if model == "exact":
-            # One primal, the tangents vmapped beside it.
-            out_f, jac, out_other = jax.vmap(
-                lambda v: jax.jvp(split, (x,), (v,), has_aux=True), out_axes=(None, -1, None))(eye)
-        else:
-            # A copy of the primal per tangent, so that primal and tangent arrays have one
-            # shape and XLA fuses their operations: the slow models' runs are bound by the
-            # number of small kernels, and this costs fewer than a shared primal beside a
-            # vmapped tangent (averaged, paper-1: jacfwd 2.6-3.0 forward solves against
-            # 3.2-3.4; the exact model's became slower, so it keeps the shared primal).
-            out_f, jac, out_other = jax.vmap(
-                lambda xx, v: jax.jvp(split, (xx,), (v,), has_aux=True),
-                out_axes=(0, -1, 0))(jnp.broadcast_to(x, eye.shape), eye)
-            out_f, out_other = jax.tree_util.tree_map(lambda a: a[0], (out_f, out_other))
+        out_f, jac, out_other = jax.vmap(push, out_axes=(None, -1, None))(eye)
         out_f, jac, out_other = iter(out_f), iter(jac), iter(out_other)
         leaves, tangents_out = [], []
         for v, fl in zip(shapes, floating):
