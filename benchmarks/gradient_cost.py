@@ -7,7 +7,8 @@ For each model: ``f = satdrag_jax.as_function(scenario, params, model=...)`` and
 ``t_hours`` (the stop at e = 0.084685) as a function of ``x = (H_km, eps)``; timed are the
 forward value ``f(x).t_hours``, its forward-mode Jacobian ``jax.jacfwd`` and its reverse-mode
 gradient ``jax.grad``, each jitted, compiled ahead of time (``lower().compile()``, compile time
-reported separately) and run ``--repeats`` times (median). Ratio = gradient run time / forward
+reported separately) and run ``--repeats`` times in turn (median). Ratio = the median over the
+rounds of gradient run time / forward
 run time (issue 6: at most 3; issue 7: the cost of a gradient). A mode that fails is reported
 as 'not supported' with the first line of its error. The table is printed and written to
 ``benchmarks/results/gradient_cost.md``.
@@ -36,21 +37,32 @@ import satdrag_jax as sd
 from satdrag_jax import models
 
 
-def measure(fn, x, repeats):
-    """(compile s, median run s, value) of ``jax.jit(fn)`` at ``x``, or the error's first line."""
+def compile_fn(fn, x):
+    """(compile s, compiled function, value) of ``jax.jit(fn)`` at ``x``, or the error's first
+    line in place of the function."""
     try:
         t0 = time.perf_counter()
         compiled = jax.jit(fn).lower(x).compile()
         compile_s = time.perf_counter() - t0
-        runs, out = [], None
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            out = jax.block_until_ready(compiled(x))
-            runs.append(time.perf_counter() - t0)
-        return compile_s, statistics.median(runs), np.asarray(out)
+        return compile_s, compiled, np.asarray(jax.block_until_ready(compiled(x)))
     except Exception as exc:  # noqa: BLE001 (a failing mode is reported, not raised)
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         return None, None, f"{type(exc).__name__}: {first[:160]}"
+
+
+def measure(compiled, x, repeats):
+    """Run times (s) of the compiled functions, interleaved: round r runs each once, so that
+    a ratio compares runs made under the same load (this machine is shared: its speed drifts
+    by tens of per cent over seconds). Returns the list of runs per function (None: failed)."""
+    runs = [[] if c is not None else None for c in compiled]
+    for _ in range(repeats):
+        for c, r in zip(compiled, runs):
+            if c is None:
+                continue
+            t0 = time.perf_counter()
+            jax.block_until_ready(c(x))
+            r.append(time.perf_counter() - t0)
+    return runs
 
 
 def main():
@@ -76,9 +88,13 @@ def main():
         def life(v, f=f):
             return f(v).t_hours
 
-        fwd = measure(life, x, args.repeats)
-        jf = measure(jax.jacfwd(life), x, args.repeats)
-        gr = measure(jax.grad(life), x, args.repeats)
+        built = [compile_fn(fn, x) for fn in (life, jax.jacfwd(life), jax.grad(life))]
+        runs = measure([b[1] for b in built], x, args.repeats)
+        # (compile s, median run s, value, median over rounds of run / forward run)
+        fwd, jf, gr = (
+            (b[0], statistics.median(r) if r else None, b[2],
+             statistics.median(ri / rf for ri, rf in zip(r, runs[0])) if r and runs[0] else None)
+            for b, r in zip(built, runs))
         rows.append((model, fwd, jf, gr))
         if model == "exact":
             cfg = models.split(sc)[0]
@@ -93,14 +109,13 @@ def main():
         for name, m in (("forward", fwd), ("jacfwd", jf), ("grad", gr)):
             if m[0] is None:
                 notes.append(f"- {model} {name}: not supported: {m[2]}")
-        print(f"  forward {fwd[:2]}, jacfwd {jf[:2]}, grad {gr[:2]}", flush=True)
+        print(f"  forward {fwd[:2]}, jacfwd {jf[:2]} ({jf[3]}), grad {gr[:2]} ({gr[3]})", flush=True)
 
     def cell(m, ref):
-        c, r, _ = m
+        c, r, _, ratio = m
         if c is None:
             return ["not supported", "-", "-"]
-        ratio = "" if ref is None or ref[1] is None else f"{r / ref[1]:.2f}"
-        return [f"{c:.1f}", f"{r * 1e3:.3g}", ratio]
+        return [f"{c:.1f}", f"{r * 1e3:.3g}", "" if ref is None or ratio is None else f"{ratio:.2f}"]
 
     head = ["model", "forward compile s", "forward run ms", "jacfwd compile s", "jacfwd run ms",
             "jacfwd / forward", "grad compile s", "grad run ms", "grad / forward"]
@@ -116,7 +131,9 @@ def main():
         (f"Function: `as_function({args.scenario!r}, {keys}, model=M)(x).t_hours`, the lifetime to "
          f"the stop, at x = ({', '.join(f'{v:g}' for v in np.asarray(x))}); jacfwd and grad of it "
          f"with respect to x (both {len(keys)} derivatives). Each jitted and compiled ahead of "
-         f"time; run times are the median of {args.repeats} after compilation."),
+         f"time; run times are the median of {args.repeats} after compilation, the three modes run in "
+         f"turn (round r runs each once); a ratio is the median over the rounds of the mode's "
+         f"run over the forward run of the same round."),
         "",
         "| " + " | ".join(head) + " |",
         "|---|" + "---:|" * (len(head) - 1),
