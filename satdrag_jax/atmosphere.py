@@ -830,7 +830,7 @@ MSIS_AP_WINDOW_DAYS = 81
 MSIS_AP_LATITUDES = 16
 #: Daily Ap values (units of 2 nT) at which the response is computed, interpolated linearly
 #: between them (the file's daily Ap are whole numbers, 0-280 over 1957-2023).
-MSIS_AP_GRID = tuple(float(a) for a in list(range(0, 20)) + list(range(20, 50, 2))
+MSIS_AP_GRID = tuple(float(a) for a in list(range(20)) + list(range(20, 50, 2))
                      + list(range(50, 100, 5)) + list(range(100, 401, 10)))
 
 

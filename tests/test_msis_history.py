@@ -192,7 +192,7 @@ def test_a_run_started_later_with_the_reference_kept_has_the_same_density(table)
     so)."""
     flux = np.array([90.0, 110.0, 130.0, 125.0])
     g = np.array([0.02, -0.05, 0.03, 0.01])
-    kw = dict(flux_exponent=0.3, ln_factor_days=g, flux_curvature=-0.8)
+    kw = {"flux_exponent": 0.3, "ln_factor_days": g, "flux_curvature": -0.8}
     first, ln1 = ActivityLogSpline.from_table(table, flux, R1, 0.25, **kw)
     later, ln1_later = ActivityLogSpline.from_table(table, flux, R1, 1.6, reference_days=0.25, **kw)
     moved, _ = ActivityLogSpline.from_table(table, flux, R1, 1.6, **kw)
