@@ -326,7 +326,11 @@ def adaptive_segment(
     sol = diffrax.diffeqsolve(
         term, diffrax.Dopri8(), x0, end, (end - x0) / 16.0, y0, args=args,
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-        max_steps=max_steps, saveat=diffrax.SaveAt(t1=True), throw=False, **kwargs,
+        max_steps=max_steps, saveat=diffrax.SaveAt(t1=True), throw=False,
+        # Forward-mode differentiable: satdrag_jax.as_function computes every derivative,
+        # reverse mode included, from forward-mode Jacobians (the default adjoint, reverse
+        # mode's checkpointing, is a custom_vjp that jvp cannot pass).
+        adjoint=diffrax.ForwardMode(), **kwargs,
     )
     x_end = jnp.where(nonempty, sol.ts[-1], x0)
     y_end = jnp.where(nonempty, sol.ys[-1], y0)

@@ -70,3 +70,25 @@ def test_gradients_of_lifetime_match_finite_differences_both_modes():
     fd = np.array([(t(x + s * jnp.eye(2)[j]) - t(x - s * jnp.eye(2)[j])) / (2 * s) for j, s in enumerate(steps)])
     np.testing.assert_allclose(rev, fd, rtol=1e-4)
     np.testing.assert_allclose(fwd, fd, rtol=1e-4)
+
+
+def test_adaptive_exact_gradient_matches_finite_differences_and_collocation():
+    """The exact model with solver.method = 'adaptive' (diffrax, forward-mode adjoint) is
+    differentiable through ``as_function`` like the others: d t_stop / d(H, eps) on paper-1
+    against central differences to 1e-4, and against the collocation solver's derivative (the
+    test above) to 1e-5: two independent integrators, measured 1e-7 apart."""
+    sc = sd.load_scenario("paper-1").replace(**{"solver.method": "adaptive"})
+    f = sd.as_function(sc, ("atmosphere.H_km", "vehicle.eps"))
+    x = jnp.array([20.0, 1e-3])
+
+    @jax.jit
+    def t(x):
+        return f(x).t_hours
+
+    fwd = np.asarray(jax.jit(jax.jacfwd(t))(x))
+    steps = np.array([1e-4, 1e-9])
+    fd = np.array([(t(x + s * jnp.eye(2)[j]) - t(x - s * jnp.eye(2)[j])) / (2 * s) for j, s in enumerate(steps)])
+    np.testing.assert_allclose(fwd, fd, rtol=1e-4)
+    colloc = sd.as_function("paper-1", ("atmosphere.H_km", "vehicle.eps"))
+    ref = np.asarray(jax.jit(jax.jacfwd(lambda v: colloc(v).t_hours))(x))
+    np.testing.assert_allclose(fwd, ref, rtol=1e-5)
