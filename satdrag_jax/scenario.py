@@ -162,10 +162,11 @@ SCHEMA: dict[str, dict[str, _Field]] = {
                               "days; atmosphere.ap where the file has no daily Ap)"),
         "flux_exponent": _Field(float, check=_range(-10.0, 10.0),
                                 doc="msis activity 'history': the density is NRLMSIS's times "
-                                "(F10.7a / its value at the start)**flux_exponent (default 0)"),
+                                "(F10.7a / its value at the reference time, by default the start)"
+                                "**flux_exponent (default 0)"),
         "flux_curvature": _Field(float, check=_range(-10.0, 10.0),
                                  doc="msis activity 'history': with u = ln(F10.7a / its value at "
-                                 "the start), the density is also multiplied by "
+                                 "the reference time), the density is also multiplied by "
                                  "exp(flux_curvature u^2), the second order of flux_exponent "
                                  "(default 0)"),
     },
