@@ -308,10 +308,11 @@ def adaptive_segment(
     """
     import diffrax
 
-    term = diffrax.ODETerm(lambda x, y, a: f(x, y, a))
     length = x1 - x0
     nonempty = length > 0.0
     end = jnp.where(nonempty, x1, x0 + 1.0)  # a dummy span for an empty segment
+    # On the dummy span the rate is zero: the steps grow at once to its end, whatever y0 is.
+    term = diffrax.ODETerm(lambda x, y, a: jnp.where(nonempty, f(x, y, a), 0.0))
     kwargs = {}
     if event is not None:
         # The event is the minimum of several stop functions, kinked where two cross. Newton's

@@ -174,9 +174,11 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
     def event(y):
         return jnp.min(_events(y, prm))
 
-    def segment(x0, x1, y0, forces, locate, guess=None, warm=None, method=config.method):
+    def segment(x0, x1, y0, forces, locate, live, guess=None, warm=None, method=config.method):
         """One half arc: ``(Segment, crossed, node increments or None)``; a stop is located
-        only if ``locate``. ``crossed`` also flags a collocation pass that did not converge."""
+        only if ``locate``. ``crossed`` also flags a collocation pass that did not converge.
+        ``live``: whether the member still runs (under vmap the loop's body runs for every
+        member until the last one stops)."""
         args = (forces, prm.atmosphere)
         if method == "rk4":
             s = rk4_segment(rates, x0, x1, y0, n_half, args, event if locate else None)
@@ -189,7 +191,12 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
             incr = c.ys - y0[:, None]
             unconverged = ~(c.residual <= _COLLOCATION_RESIDUAL)
             return Segment(x1, c.y1, jnp.array(False)), collocation_crossed(c, event) | unconverged, incr
-        s = adaptive_segment(rates, x0, x1, y0, args, event, rtol=config.rtol, atol=config.atol)
+        # A member that has stopped integrates nothing: its state (below the surface, after a
+        # re-entry) made the adaptive steps collapse to the step limit, pass after pass, and
+        # every member of its batch waited for them (a batch of 32 ran 55 s, its members
+        # 0.2 s in all one by one).
+        s = adaptive_segment(rates, x0, jnp.where(live, x1, x0), y0, args, event,
+                             rtol=config.rtol, atol=config.atol)
         return s, s.hit, None
 
     def forces(after_perigee):
@@ -197,6 +204,7 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
 
     def body(c: _Carry, locate: bool, method: str = config.method) -> _Carry:
         y, L = c.y, c.L
+        live = c.status == RUNNING
         e = exact.eccentricity(y)
         sigma = _sigma(y, c.sigma)
         theta_c = _cutoff_angle(y, prm)
@@ -226,7 +234,7 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
         # 2. The drag arc, in two halves meeting at perigee.
         f1 = forces(False)
         colloc = method == "collocation"
-        s1, crossed1, incr1 = segment(x_a, x_mid, y_coast, f1, locate,
+        s1, crossed1, incr1 = segment(x_a, x_mid, y_coast, f1, locate, live,
                                       *((c.guess[0], c.warm) if colloc else (None, None)), method=method)
         L1, y1 = s1.x, s1.y
         if controlled:
@@ -240,7 +248,7 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
             y1 = jnp.where(align1, y1a, y1)
         x_b = jnp.maximum(Lp + theta_c, L1)
         f2 = forces(True)
-        s2, crossed2, incr2 = segment(L1, x_b, y1, f2, locate,
+        s2, crossed2, incr2 = segment(L1, x_b, y1, f2, locate, live,
                                       *((c.guess[1], c.warm) if colloc else (None, None)), method=method)
         L2, y2 = s2.x, s2.y
         if controlled:
