@@ -9,8 +9,10 @@ true anomaly as variable of integration (1.9)-(1.11) that mean is
 the weight being ``(d tau / d theta) / T``. The integral is split at perigee and apogee, where
 the switched lift controls (2.1) and (2.9) change sign, and each half ``[0, theta_c]`` (mirrored
 for ``[-theta_c, 0]``) is integrated by a Gauss-Legendre rule in ``theta``; the two halves
-share their nodes' ``cos theta``, ``sin theta``, and ``cos L``, ``sin L`` follow from them by the
-angle-sum formulas. ``theta_c`` is the same drag-arc
+share their nodes' ``cos theta``, ``sin theta``. The mean is taken in the frame of the line of
+apsides (``k = e``, ``q = 0``), where ``L = theta``, and its in-plane rates are turned back by
+``sigma``: the density is spherical, so orientation enters only through that rotation.
+``theta_c`` is the same drag-arc
 half-width the exact model uses: beyond it the density is below ``exp(-cutoff)`` of its
 perigee value (under float64 round-off of the pulse), and ``theta_c = pi`` wherever the drag
 acts all round the orbit (small ``e``), so the rule serves every eccentricity and any density
@@ -109,25 +111,35 @@ def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, la
     dtheta = theta_c * jnp.asarray(w)
     e = exact.eccentricity(y)
     sigma = sigma_of(y)
-    cs, sn = jnp.cos(sigma), jnp.sin(sigma)
+    # The mean is taken in the frame of the line of apsides, where the state is (p, e, 0, ...)
+    # and the nodes' longitudes L are the true anomalies +-theta: the nodes' cos L, sin L
+    # carry no derivative, nor does q (a Python zero, a symbolic zero under jvp). The
+    # atmosphere is spherical, so the mean depends on sigma only through a rotation of the
+    # in-plane rates (k, q), applied at the end; the lateral force's argument of latitude
+    # u = L + delta is kept by delta + sigma.
+    yr = (y[P], e, 0.0, y[exact.TAU], y[exact.INC], y[exact.NODE], y[exact.DELTA] + sigma)
     # d(tau)/d(theta) / T = (1 - e^2)^{3/2} / (2 pi (1 + e cos theta)^2), eqs. (1.9)-(1.11).
     weight = dtheta * (1.0 - e * e) ** 1.5 / (2.0 * jnp.pi * (1.0 + e * cos_th) ** 2)
 
     def half(sign, forces):
-        # L = sigma + sign * theta.
-        cos_l = cs * cos_th - sign * sn * sin_th
-        sin_l = sn * cos_th + sign * cs * sin_th
         # The true anomaly of a node is sign * theta; a schedule sets Cy node by node.
         cy = forces.cy if lift is None else lift(sign * theta)
 
         def at_node(c, s_, cy_):
-            return exact.rates_tau_cs(c, s_, y, forces._replace(cy=cy_), atmosphere, lateral)
+            return exact.rates_tau_cs(c, s_, yr, forces._replace(cy=cy_), atmosphere, lateral)
 
-        f = jax.vmap(at_node, in_axes=(0, 0, None if lift is None else 0))(cos_l, sin_l, cy)
-        return weight @ f
+        # Component-major (7, nodes), contracted over the nodes: with the nodes first, the
+        # tangents of a Jacobian came out transposed ((nodes, tangents x 7)), and that fusion
+        # cost a quarter more.
+        f = jax.vmap(at_node, in_axes=(0, 0, None if lift is None else 0), out_axes=1)(
+            cos_th, sign * sin_th, cy)
+        return f @ weight
 
     out = half(1.0, forces_after) + half(-1.0, forces_before)
-    return out.at[exact.TAU].set(1.0)
+    cs, sn = jnp.cos(sigma), jnp.sin(sigma)
+    dk = cs * out[K] - sn * out[Q]
+    dq = sn * out[K] + cs * out[Q]
+    return out.at[K].set(dk).at[Q].set(dq).at[exact.TAU].set(1.0)
 
 
 def revolution_rate(y):

@@ -78,7 +78,11 @@ def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
 
 
 def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = True):
-    """:func:`rates_tau` from ``cos(L)`` and ``sin(L)`` (callers that have them save the trig)."""
+    """:func:`rates_tau` from ``cos(L)`` and ``sin(L)`` (callers that have them save the trig).
+
+    ``y`` may also be a sequence of the 7 components: a component that is a Python number
+    (the averaged rates pass ``q = 0``) is a constant, with no tangent under differentiation.
+    """
     p, k, q, tau, inc, _, delta = (y[j] for j in range(N_STATE))
     ec = k * cos_l + q * sin_l  # e cos(theta)
     es = k * sin_l - q * cos_l  # e sin(theta)
