@@ -50,6 +50,52 @@ def test_batch_can_vary_a_different_size_key():
     assert out.drp_km[0] < out.drp_km[1] < 0  # the lower perigee loses more
 
 
+def test_stopped_members_cost_a_batch_nothing(monkeypatch):
+    """Under vmap the loops run for every member until the last one stops; a member that has
+    stopped must integrate nothing. Counted in evaluations of the exact right-hand side (a
+    callback in it): for each step of a batched loop the batch takes the larger of its
+    members' step counts, so a batch costs at most what its members cost in batches of copies
+    of themselves. The low member re-enters after 6 h; its state below the surface once
+    drove the adaptive steps to the step limit on every pass the high one still made (this
+    pair: 10 s instead of 0.04 s; the count then exceeds the bound many times over)."""
+    from satdrag_jax.dynamics import exact
+
+    calls, limit = [0], [np.inf]
+    rates = exact.rates_longitude
+
+    def tick(_):
+        calls[0] += 1
+        if calls[0] > limit[0]:  # fail at once rather than after minutes of steps
+            raise RuntimeError(f"over {limit[0]} evaluations of the right-hand side")
+
+    def counted(*args, **kwargs):
+        out = rates(*args, **kwargs)
+        jax.debug.callback(tick, out[0])
+        return out
+
+    monkeypatch.setattr(exact, "rates_longitude", counted)
+    models._jitted_batch.cache_clear()  # trace the counted rates, and untrace them after
+    try:
+        sc = sd.load_scenario("paper-1", **{"solver.method": "adaptive", "orbit.e0": 0.02,
+                                            "stop.e": 0.0, "stop.days": 1.0})
+
+        def cost(hp):
+            calls[0] = 0
+            out = sd.run_batch(sc, {"orbit.hp0_km": np.array(hp)}, model="exact")
+            return calls[0], list(out.status_name)
+
+        low, high = 136.45, 300.0
+        n_low, s_low = cost([low, low])
+        n_high, s_high = cost([high, high])
+        limit[0] = n_low + n_high
+        n_mixed, s_mixed = cost([low, high])
+    finally:
+        models._jitted_batch.cache_clear()
+    assert s_low == ["reentered"] * 2 and s_high == ["stopped"] * 2
+    assert s_mixed == ["reentered", "stopped"]
+    assert n_mixed <= n_low + n_high, (n_mixed, n_low, n_high)
+
+
 def test_gradients_of_lifetime_match_finite_differences_both_modes():
     """d t_stop / d(H, eps) on paper-1, where the stop falls near the centre of a perigee pass.
 
