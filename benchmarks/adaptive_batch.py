@@ -3,8 +3,8 @@
     python benchmarks/adaptive_batch.py [--members 32] [--repeats 3] [--days 2]
 
 paper-1 with ``solver.method = "adaptive"``, e0 = 0.02, the stop at e switched off and a time
-stop of ``--days`` days; the initial perigee altitude runs from 130 to 330 km over the members, so the
-low ones re-enter within hours and the high ones run to the time stop. Timed after compilation
+stop of ``--days`` days; the initial perigee altitude runs from 130 to 330 km over the members,
+so the low ones re-enter within hours and the high ones run to the time stop. Timed after compilation
 (median of the repeats): the batch (``run_batch``, vmapped: every member waits for the last)
 against the same members run one by one (``run``, one compiled function for all). With equal
 work per member the batch would cost about the sum of the members; it costs far more when
@@ -41,8 +41,8 @@ def main(argv=None) -> int:
     ap.add_argument("--days", type=float, default=2.0)
     args = ap.parse_args(argv)
 
-    sc = sd.load_scenario("paper-1", **{"solver.method": "adaptive", "orbit.e0": 0.02, "stop.e": 0.0,
-                                        "stop.days": args.days})
+    sc = sd.load_scenario("paper-1", **{"solver.method": "adaptive", "orbit.e0": 0.02,
+                                        "stop.e": 0.0, "stop.days": args.days})
     hp = np.linspace(130.0, 330.0, args.members)
 
     t0 = time.perf_counter()
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         runs.append(time.perf_counter() - t0)
     batch_s = statistics.median(runs)
 
-    # One by one: one compiled function (as_function's), the members in turn.
+    # One by one: run's compiled function (the first call compiles it), the members in turn.
     t0 = time.perf_counter()
     alone = [sd.run(sc.replace(**{"orbit.hp0_km": float(h)}), model="exact") for h in hp[:1]]
     alone_first = time.perf_counter() - t0

@@ -57,7 +57,8 @@ def test_stopped_members_cost_a_batch_nothing(monkeypatch):
     members' step counts, so a batch costs at most what its members cost in batches of copies
     of themselves. The low member re-enters after 6 h; its state below the surface once
     drove the adaptive steps to the step limit on every pass the high one still made (this
-    pair: 10 s instead of 0.04 s; the count then exceeds the bound many times over)."""
+    pair over 2 days: 10 s instead of 0.04 s; the count then exceeds the bound many times
+    over)."""
     from satdrag_jax.dynamics import exact
 
     calls, limit = [0], [np.inf]
