@@ -13,6 +13,7 @@ change error (km) against exact. Writes ``benchmarks/results/accuracy.md`` and
 from __future__ import annotations
 
 import argparse
+import datetime
 import itertools
 import time
 from pathlib import Path
@@ -60,14 +61,16 @@ def main():
     lines = [
         "# Accuracy of the averaged, laplace and analytic models against exact",
         "",
-        "Cases: perigee 10 km above r1 = 6520 km, Cx = 1, from e0 to e0/2. dt: relative duration "
-        "error; d(drp): perigee change error, km; lambda p: smallest over the run; '-': exact "
-        f"skipped (more than {args.max_revolutions} revolutions). * marks a run outside the "
-        "model's validity flag. Command: `python benchmarks/accuracy.py`; "
-        f"wall {wall:.0f} s.",
+        f"Measured: {datetime.date.today().isoformat()}",
         "",
-        "| e0 | H km | eps | lambda p | revs | exact h | averaged dt | averaged d(drp) | laplace dt"
-        " | laplace d(drp) | analytic dt | analytic d(drp) |",
+        ("Cases: perigee 10 km above r1 = 6520 km, Cx = 1, from e0 to e0/2. dt: relative duration "
+         "error; d(drp): perigee change error, km; lambda p: smallest over the run; '-': exact "
+         f"skipped (more than {args.max_revolutions} revolutions). * marks a run outside the "
+         "model's validity flag. Command: `python benchmarks/accuracy.py`; "
+         f"wall {wall:.0f} s."),
+        "",
+        ("| e0 | H km | eps | lambda p | revs | exact h | averaged dt | averaged d(drp) | laplace dt"
+         " | laplace d(drp) | analytic dt | analytic d(drp) |"),
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:

@@ -8,14 +8,15 @@ so the low ones re-enter within hours and the high ones run to the time stop. Ti
 (median of the repeats): the batch (``run_batch``, vmapped: every member waits for the last)
 against the same members run one by one (``run``, one compiled function for all). With equal
 work per member the batch would cost about the sum of the members; it costs far more when
-finished members keep the batch's loops going (before commit ab42de7 a re-entered state drove
-the adaptive steps to the step limit on every pass). The table is printed and written to
-``benchmarks/results/adaptive_batch.md``.
+finished members keep the batch's loops going (a re-entered state that is still integrated
+drives the adaptive steps to the step limit on every pass). The table is printed and written
+to ``benchmarks/results/adaptive_batch.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import statistics
 import sys
@@ -28,10 +29,9 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_enable_compilation_cache", False)  # compile times: no persistent cache
 
-from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
+from _machine import machine  # benchmarks/ is on sys.path (the script's folder)
 
 import satdrag_jax as sd
-from satdrag_jax import models
 
 
 def main(argv=None) -> int:
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
         runs.append(time.perf_counter() - t0)
     alone_s = statistics.median(runs)
 
-    status = [models.STATUS_NAMES[int(s)] for s in np.asarray(batch.status)]
+    status = [sd.STATUS_NAMES[int(s)] for s in np.asarray(batch.status)]
     t_batch = np.asarray(batch.t_hours)
     t_alone = np.array([r.t_hours for r in alone])
     agree = float(np.max(np.abs(t_batch - t_alone) / t_alone))
@@ -75,11 +75,13 @@ def main(argv=None) -> int:
     lines = [
         "# Exact model, adaptive solver: a batch whose members stop at different times",
         "",
-        f"Machine: {machine()}; load average {os.getloadavg()[0]:.2f} at the end (a shared "
-        f"machine: expect +-30 %). jax {jax.__version__}.",
+        f"Measured: {datetime.date.today().isoformat()}",
         "",
-        f"Command: `python benchmarks/adaptive_batch.py --members {args.members} --repeats "
-        f"{args.repeats} --days {args.days:g}`",
+        (f"Machine: {machine()}; load average {os.getloadavg()[0]:.2f} at the end (a shared "
+         f"machine: expect +-30 %). jax {jax.__version__}."),
+        "",
+        (f"Command: `python benchmarks/adaptive_batch.py --members {args.members} --repeats "
+         f"{args.repeats} --days {args.days:g}`"),
         "",
         f"paper-1, solver.method = adaptive, e0 = 0.02, stop.e = 0, stop.days = {args.days:g}; "
         f"orbit.hp0_km from 130 to 330 km over {args.members} members: "

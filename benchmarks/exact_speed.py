@@ -1,6 +1,6 @@
 """Speed of the exact model on paper-1: compile time, ms per trajectory alone and in a batch.
 
-    python benchmarks/exact_speed.py [--batch 1024] [--repeats 3] [--steps 64]
+    python benchmarks/exact_speed.py [--batch 1024] [--repeats 3] [--set KEY=VALUE] [--devices N]
 
 Compile and run are timed separately (``block_until_ready`` before the clock stops); the run
 time is the median of the repeats. The table is printed and written to
@@ -10,6 +10,7 @@ time is the median of the repeats. The table is printed and written to
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import platform
 import statistics
@@ -29,7 +30,9 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import satdrag_jax as sd
-from satdrag_jax import models, study
+from satdrag_jax import runner
+from satdrag_jax.params import split
+from satdrag_jax.studies.devices import sharded
 
 
 def _time(fn, *args, repeats):
@@ -66,14 +69,14 @@ def main():
 
     over = dict(kv.split("=", 1) for kv in args.set)
     sc = sd.load_scenario("paper-1", **over)
-    config, values = models.split(sc)
-    single = models._jitted(config, "exact", 0)
+    config, values = split(sc)
+    single = runner._jitted(config, "exact", 0)
     c1, r1 = _time(single, values, repeats=args.repeats)
     result = sd.run(sc)
 
     H = np.linspace(18.0, 22.0, args.batch)
     fixed = {k: v for k, v in values.items() if k != "atmosphere.H_km"}
-    batch = models._jitted_batch(config, "exact", ("atmosphere.H_km",))
+    batch = runner.batch_function(config, "exact", ("atmosphere.H_km",))
     cb, rb = _time(batch, fixed, {"atmosphere.H_km": H}, repeats=args.repeats)
     rows_dev = []
     if args.devices > 1:
@@ -81,7 +84,7 @@ def main():
         from jax.sharding import PartitionSpec as P
 
         devices = tuple(jax.devices()[: args.devices])
-        mesh, fn = study._sharded(config, "exact", ("atmosphere.H_km",), devices)
+        mesh, fn = sharded(config, "exact", ("atmosphere.H_km",), devices)
         member = NamedSharding(mesh, P("member"))
         varying = {"atmosphere.H_km": jax.device_put(H, member)}
         cd, rd = _time(fn, jax.device_put(fixed, NamedSharding(mesh, P())), varying,
@@ -92,12 +95,14 @@ def main():
     lines = [
         f"# Exact model speed, paper-1 ({_describe(config)})",
         "",
+        f"Measured: {datetime.date.today().isoformat()}",
+        "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.platform()};"
         f" jax {jax.__version__}. Command: `python benchmarks/exact_speed.py --batch {args.batch}"
         + "".join(f" --set {kv}" for kv in args.set) + "`",
         "",
-        f"paper-1 result: {result.revolutions:.2f} revolutions, {result.t_hours:.4f} h, "
-        f"drp {result.drp_km:.4f} km",
+        (f"paper-1 result: {result.revolutions:.2f} revolutions, {result.t_hours:.4f} h, "
+         f"drp {result.drp_km:.4f} km"),
         "",
         "| case | compile (s) | run (ms per trajectory) |",
         "|---|---:|---:|",

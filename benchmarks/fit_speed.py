@@ -3,10 +3,10 @@
     python benchmarks/fit_speed.py [--models averaged,laplace] [--repeats 1]
 
 Each case starts one ``python -c`` process that loads ``satdrag_jax/data/kosmos482_6073.tle``
-and calls ``satdrag_jax.fit.fit(obs, model=M, start=...)`` from a start 50 % away from the
+and calls ``satdrag_jax.fit(obs, model=M, start=...)`` from a start 50 % away from the
 fitted values (H x 1.5, eps x 0.5), with ``SATDRAG_CACHE_DIR`` set to an empty folder, so the
 wall time includes Python start-up, JAX compilation of the model's Jacobian and every
-Levenberg-Marquardt iteration (issue 6: under 30 s). The table is printed and written to
+Levenberg-Marquardt iteration (the target: under 30 s). The table is printed and written to
 ``benchmarks/results/fit_speed.md``. Each case runs twice on one cache folder: cold (empty),
 then warm (the compiled programs the first process stored, as every later fit finds them).
 """
@@ -14,6 +14,7 @@ then warm (the compiled programs the first process stored, as every later fit fi
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import subprocess
@@ -33,11 +34,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 from pathlib import Path
 import satdrag_jax as sd
-from satdrag_jax import fit as F
-from satdrag_jax.observations import load_observations
-obs = load_observations(Path(sd.__file__).parent / "data" / "kosmos482_6073.tle")
+obs = sd.load_observations(Path(sd.__file__).parent / "data" / "kosmos482_6073.tle")
 t0 = time.perf_counter()
-res = F.fit(obs, model={model!r}, start={start!r})
+res = sd.fit(obs, model={model!r}, start={start!r})
 print(json.dumps({{"fit_s": time.perf_counter() - t0, "converged": bool(res.converged),
                   "iterations": int(res.iterations), "params": res.params,
                   "stderr": res.stderr, "reentry": str(res.predicted_reentry_utc)}}))
@@ -80,14 +79,16 @@ def main(argv=None) -> None:
     lines = [
         "# Kosmos 482 fit from a start 50 % away, fresh process, cold and warm compilation cache",
         "",
+        f"Measured: {datetime.date.today().isoformat()}",
+        "",
         (f"Machine: {machine()}; load average {load0:.2f} at the start, "
          f"{os.getloadavg()[0]:.2f} at the end."),
         "",
         (f"Start: {START} (the fit: H ~ 29.9 km, eps ~ 1.667e-6). Wall time of the whole "
          "process: start-up, compilation, every iteration, the re-entry propagation."),
         "",
-        "| model | compilation cache | wall s | in fit() s | iterations | converged | H km | eps "
-        "| re-entry |",
+        ("| model | compilation cache | wall s | in fit() s | iterations | converged | H km | eps "
+         "| re-entry |"),
         "|---|---|---:|---:|---:|---|---:|---:|---|",
     ]
     for model, cache_state, r in rows:

@@ -8,15 +8,15 @@ For each model: ``f = satdrag_jax.as_function(scenario, params, model=...)`` and
 forward value ``f(x).t_hours``, its forward-mode Jacobian ``jax.jacfwd`` and its reverse-mode
 gradient ``jax.grad``, each jitted, compiled ahead of time (``lower().compile()``, compile time
 reported separately) and run ``--repeats`` times in turn (median). Ratio = the median over the
-rounds of gradient run time / forward
-run time (issue 6: at most 3; issue 7: the cost of a gradient). A mode that fails is reported
-as 'not supported' with the first line of its error. The table is printed and written to
+rounds of gradient run time / forward run time (the target: at most 3). A mode that fails is
+reported as 'not supported' with the first line of its error. The table is printed and written to
 ``benchmarks/results/gradient_cost.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import platform
 import statistics
@@ -31,10 +31,10 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_enable_compilation_cache", False)  # compile times: no persistent cache
 
-from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
+from _machine import machine  # benchmarks/ is on sys.path (the script's folder)
 
 import satdrag_jax as sd
-from satdrag_jax import models
+from satdrag_jax.params import split
 
 
 def compile_fn(fn, x):
@@ -97,7 +97,7 @@ def main():
             for b, r in zip(built, runs))
         rows.append((model, fwd, jf, gr))
         if model == "exact":
-            cfg = models.split(sc)[0]
+            cfg = split(sc)[0]
             notes.append(f"- exact: solver.method = {cfg.method!r} (the scenario's setting)")
         if isinstance(jf[2], np.ndarray) and isinstance(gr[2], np.ndarray):
             d = np.max(np.abs(jf[2] - gr[2]) / np.abs(jf[2]))
@@ -121,6 +121,8 @@ def main():
             "jacfwd / forward", "grad compile s", "grad run ms", "grad / forward"]
     lines = [
         f"# Cost of the lifetime gradient relative to the forward solve, {args.scenario}",
+        "",
+        f"Measured: {datetime.date.today().isoformat()}",
         "",
         (f"Machine: {machine()}; load average {load0[0]:.2f} at the start, "
          f"{os.getloadavg()[0]:.2f} at the end (a shared machine: expect +-30 %). Versions: python "

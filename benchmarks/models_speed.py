@@ -12,6 +12,7 @@ the batch. The table is printed and written to ``benchmarks/results/models_speed
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import platform
 import statistics
@@ -24,7 +25,8 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import satdrag_jax as sd
-from satdrag_jax import models
+from satdrag_jax import runner
+from satdrag_jax.params import split
 
 
 def _time(fn, *args, repeats):
@@ -46,12 +48,12 @@ def main():
     args = ap.parse_args()
 
     sc = sd.load_scenario("paper-1")
-    config, values = models.split(sc)
+    config, values = split(sc)
     H = np.linspace(18.0, 22.0, args.batch)
     fixed = {k: v for k, v in values.items() if k != "atmosphere.H_km"}
     rows, ref = [], None
-    for model in models.MODELS:
-        fn = models._jitted_batch(config, model, ("atmosphere.H_km",))
+    for model in sd.MODELS:
+        fn = runner.batch_function(config, model, ("atmosphere.H_km",))
         c, r, out = _time(fn, fixed, {"atmosphere.H_km": H}, repeats=args.repeats)
         t = np.asarray(out.t_hours)
         if ref is None:
@@ -61,9 +63,11 @@ def main():
     lines = [
         f"# All models on a batch of {args.batch} paper-1 variants (H from 18 to 22 km)",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, "
-        f"{platform.processor() or platform.platform()}; jax {jax.__version__}. "
-        f"Command: `python benchmarks/models_speed.py --batch {args.batch}`",
+        f"Measured: {datetime.date.today().isoformat()}",
+        "",
+        (f"Machine: {platform.machine()}, {os.cpu_count()} cores, "
+         f"{platform.processor() or platform.platform()}; jax {jax.__version__}. "
+         f"Command: `python benchmarks/models_speed.py --batch {args.batch}`"),
         "",
         "| model | compile (s) | run (ms per trajectory) | speed-up vs exact | max duration diff vs exact |",
         "|---|---:|---:|---:|---:|",

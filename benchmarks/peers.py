@@ -4,7 +4,7 @@
         [--tools satdrag,diffrax,heyoka,scipy] [--satdrag-methods rk4,adaptive,collocation]
         [--sweep METHOD:KEY=V1,V2,...] [--scipy-sample 8] [--threads 2] [--out FILE]
 
-The problem (issue 7): scenario paper-1 with a time stop (``stop.days``, default 45 days) and
+The problem: scenario paper-1 with a time stop (``stop.days``, default 45 days) and
 the e stop moved out of reach (``stop.e = 0``), so that the accuracy measure is e at the stop;
 a batch of N variants with ``atmosphere.H_km = linspace(18, 22, N)``; "alone" is the nominal
 H = 20 km. Every tool solves the same nondimensional problem (``satdrag_jax.params.build``:
@@ -49,6 +49,7 @@ few tolerances).
 from __future__ import annotations
 
 import argparse
+import datetime
 import math
 import os
 import platform
@@ -64,22 +65,23 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_"
                                f"device_count={os.cpu_count() or 1}").strip()
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+import jax
+import jax.numpy as jnp
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 # Compile times are part of the comparison: never read compiled code from a persistent cache.
 jax.config.update("jax_enable_compilation_cache", False)
 
-from _machine import machine  # noqa: E402  (benchmarks/ is on sys.path)
+from _machine import machine  # benchmarks/ is on sys.path (the script's folder)
 
 import satdrag_jax as sd
-from satdrag_jax import models, params
-from satdrag_jax import propagate as _prop
-from satdrag_jax.atmosphere import Exponential
+from satdrag_jax import params, runner
+from satdrag_jax.atmosphere.laws import Exponential
 from satdrag_jax.dynamics import exact
+from satdrag_jax.propagators.exact import initial_state
 from satdrag_jax.scenario import ScenarioError
+from satdrag_jax.status import STOPPED
 
 GOAL = 1e-7  # required |e - e_ref| at the stop, every member
 H_ALONE = 20.0  # km: the member timed alone (paper-1's nominal value)
@@ -158,13 +160,13 @@ class Problem:
 
 def make_problem(days: float, batch: int) -> Problem:
     sc = sd.load_scenario("paper-1", **{"stop.days": days, "stop.e": 0.0})
-    config, values = models.split(sc)
+    config, values = params.split(sc)
     # The peers' equations are the ballistic in-plane system: check that this is the problem.
     assert config.control == "none" and not config.lateral and config.atmosphere == "exponential"
     assert values["vehicle.cy"] == 0.0 and values["vehicle.cn"] == 0.0
     H = np.linspace(18.0, 22.0, batch)
     prm = params.build(values, config)
-    y7, L0 = _prop.initial_state(prm)
+    y7, L0 = initial_state(prm)
     h = np.asarray(
         jax.vmap(lambda x: params.build({**values, "atmosphere.H_km": x}, config).atmosphere.h)(
             jnp.asarray(H)
@@ -403,19 +405,19 @@ def satdrag_batch_e(config, values, H, repeats=0, check=True):
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
-    from satdrag_jax import study
+    from satdrag_jax.studies.devices import sharded
 
     fixed = {k: v for k, v in values.items() if k != "atmosphere.H_km"}
     # Split over the host devices (one per core), padded to a multiple of their number. The
     # adaptive method (diffrax's event root finder) fails under shard_map: plain vmap.
     n = len(H)
     if config.method == "adaptive":
-        fn = models._jitted_batch(config, "exact", ("atmosphere.H_km",))
+        fn = runner.batch_function(config, "exact", ("atmosphere.H_km",))
         varying = {"atmosphere.H_km": np.asarray(H, float)}
     else:
         devices = tuple(jax.devices())
         padded = -(-n // len(devices)) * len(devices)
-        mesh, fn = study._sharded(config, "exact", ("atmosphere.H_km",), devices)
+        mesh, fn = sharded(config, "exact", ("atmosphere.H_km",), devices)
         varying = {"atmosphere.H_km": jax.device_put(
             np.pad(np.asarray(H, float), (0, padded - n), mode="edge"), NamedSharding(mesh, P("member")))}
         fixed = jax.device_put(fixed, NamedSharding(mesh, P()))
@@ -429,26 +431,26 @@ def satdrag_batch_e(config, values, H, repeats=0, check=True):
 
     run_s, ratio, out = timed(run, max(1, repeats))
     e = np.asarray(out.e)
-    ok = (np.asarray(out.status) == _prop.STOPPED) & np.isfinite(e)
+    ok = (np.asarray(out.status) == STOPPED) & np.isfinite(e)
     if check:
         ok &= np.abs(np.asarray(out.t_hours) - 24.0 * float(values["stop.days"])) < 1e-6
     return compile_s, run_s, ratio, np.where(ok, e, np.nan), out, run
 
 
 def satdrag_alone(config, values, repeats):
-    fn = models._jitted(config, "exact", 0)
+    fn = runner._jitted(config, "exact", 0)
     t0 = time.perf_counter()
     compiled = fn.lower(values).compile()
     compile_s = time.perf_counter() - t0
     run_s, _, out = timed(lambda: jax.block_until_ready(compiled(values)), repeats)
-    ok = int(out.status) == _prop.STOPPED
+    ok = int(out.status) == STOPPED
     return compile_s, run_s, float(out.e) if ok else float("nan")
 
 
 def reference(prob: Problem, ref_steps: int, check_idx, tools):
     """Reference e at the stop for every member (+ the alone member) and its cross-checks."""
     sc = satdrag_scenario(prob, {"solver.method": "rk4", "solver.steps_per_rev": ref_steps})
-    config, values = models.split(sc)
+    config, values = params.split(sc)
     H = np.append(prob.H_km, H_ALONE)
     t0 = time.perf_counter()
     _, _, _, e, out, _ = satdrag_batch_e(config, values, H)
@@ -475,12 +477,12 @@ def reference(prob: Problem, ref_steps: int, check_idx, tools):
     Hc = prob.H_km[check_idx]
     checks = {}
     sc2 = satdrag_scenario(prob, {"solver.method": "rk4", "solver.steps_per_rev": 2 * ref_steps})
-    c2, v2 = models.split(sc2)
+    c2, v2 = params.split(sc2)
     checks[f"satdrag RK4 {2 * ref_steps} steps per drag arc"] = satdrag_batch_e(c2, v2, Hc)[3]
     sc3 = satdrag_scenario(
         prob, {"solver.method": "adaptive", "solver.rtol": 1e-13, "solver.atol": 1e-15}
     )
-    c3, v3 = models.split(sc3)
+    c3, v3 = params.split(sc3)
     checks["satdrag adaptive rtol 1e-13, atol 1e-15"] = satdrag_batch_e(c3, v3, Hc)[3]
     if "heyoka" in tools:
         hy = import_heyoka()
@@ -540,14 +542,14 @@ def bench_satdrag(prob: Problem, method: str, sweeps: dict, repeats: int) -> Ent
     state = {}
 
     def evaluate(s, idx):
-        config, values = models.split(satdrag_scenario(prob, s[1]))
+        config, values = params.split(satdrag_scenario(prob, s[1]))
         c, r, ratio, e, _, run = satdrag_batch_e(config, values, prob.H_km[idx])
         state[s[0]] = (c, [r], ratio, run)  # the last evaluation of a setting is on all members
         return np.abs(e - prob.e_ref[idx])
 
     chosen = sweep(settings, evaluate, entry, prob.all_idx, prob.screen_idx)
     label, over = chosen
-    config, values = models.split(satdrag_scenario(prob, over))
+    config, values = params.split(satdrag_scenario(prob, over))
     c_batch, runs, ratio, run = state[label]
     for _ in range(repeats - 1):
         r, ratio, _ = timed(run, 1)
@@ -1013,6 +1015,8 @@ def main():
     lines = [
         "# Exact propagation of paper-1 against peer integrators"
         + (" (quick smoke test)" if quick else ""),
+        "",
+        f"Measured: {datetime.date.today().isoformat()}",
         "",
         (
             f"Machine: {machine()}; load average {load0[0]:.2f} at the start, "

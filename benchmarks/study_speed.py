@@ -1,17 +1,19 @@
-"""Monte Carlo studies from the command line, timed as a user meets them (issue 5's targets).
+"""Monte Carlo studies from the command line, timed as a user meets them, against wall targets.
 
     python benchmarks/study_speed.py [--cases avg-100k,avg-1m,exact-10k] [--devices 0]
 
 Each case is one fresh ``satdrag montecarlo paper-1 --dist "atmosphere.H_km=normal(20,2)"``
 process with an empty compilation cache, timed from the process start to its exit, so the
 wall time includes Python start-up, JAX compilation and writing nothing but the JSON summary.
-``--devices N`` sets the host device count (0: the command's default, one per core). The table
-is printed and written to ``benchmarks/results/study_speed.md``.
+``--devices N`` sets the host device count (0: the command's default, one per core). The
+targets: 60 s for 100,000 averaged members and for 10,000 exact ones, 300 s for 1,000,000
+averaged ones. The table is printed and written to ``benchmarks/results/study_speed.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import platform
@@ -38,7 +40,7 @@ def run_case(model: str, n: int, devices: int) -> dict:
            "atmosphere.H_km=normal(20,2)", "--n", str(n), "--seed", "1", "--model", model,
            "--json"]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
@@ -62,9 +64,11 @@ def main(argv=None) -> None:
     lines = [
         "# Monte Carlo from the command line (paper-1, H ~ N(20, 2) km)",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores; host devices: "
-        f"{args.devices or 'one per core (default)'}; cold compilation cache; wall time of the "
-        "whole `satdrag montecarlo` process.",
+        f"Measured: {datetime.date.today().isoformat()}",
+        "",
+        (f"Machine: {platform.machine()}, {os.cpu_count()} cores; host devices: "
+         f"{args.devices or 'one per core (default)'}; cold compilation cache; wall time of the "
+         "whole `satdrag montecarlo` process."),
         "",
         "| case | model | members | wall s | members/s | target s | met | median lifetime h |",
         "|---|---|---:|---:|---:|---:|---|---:|",
@@ -73,8 +77,8 @@ def main(argv=None) -> None:
         lines.append(f"| {name} | {model} | {n} | {r['wall_s']:.1f} | {n / r['wall_s']:.0f} | "
                      f"{target:.0f} | {'yes' if r['wall_s'] <= target else 'no'} | "
                      f"{r['t_p50']:.3f} |")
-    lines += ["", "Command: `python benchmarks/study_speed.py "
-              f"--cases {args.cases} --devices {args.devices}`", ""]
+    lines += ["", ("Command: `python benchmarks/study_speed.py "
+                   f"--cases {args.cases} --devices {args.devices}`"), ""]
     text = "\n".join(lines)
     print(text)
     out = Path(__file__).parent / "results" / "study_speed.md"

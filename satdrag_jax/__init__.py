@@ -8,51 +8,81 @@ about the centre of mass of section 4. Every model is jitted, vmappable and diff
 and computes in float64: enable it before use with
 ``jax.config.update("jax_enable_x64", True)`` (the ``satdrag`` command does this itself).
 
-Public API:
-    load_scenario, Scenario, ScenarioError, builtin_names: the scenario file.
-    run, run_batch, as_function, Result, MODELS, STATUS_NAMES: the models.
-    sweep, monte_carlo: batch studies (chunked, resumable, sharded).
-    load_observations, Observations, ObservationError: observed decay (TLE, CSV).
-    least_squares: the fitting core (Levenberg-Marquardt, Gauss-Newton uncertainties).
-    stationary_regimes, run_attitude, plot_phase_plane: section 4.
-    optimize_control: a smooth lift schedule tuned by gradient, against the control (2.1).
+The package, in the order the data flow:
+
+- [`satdrag_jax.scenario`][satdrag_jax.scenario] (the scenario file) -> [`satdrag_jax.params`][satdrag_jax.params] (its values
+  as nondimensional parameters);
+- [`satdrag_jax.dynamics`][satdrag_jax.dynamics] (the equations) and [`satdrag_jax.atmosphere`][satdrag_jax.atmosphere] (density
+  laws, NRLMSIS, space weather);
+- [`satdrag_jax.integrate`][satdrag_jax.integrate] (integrators) -> [`satdrag_jax.propagators`][satdrag_jax.propagators] (exact,
+  averaged, closed forms, attitude);
+- [`satdrag_jax.runner`][satdrag_jax.runner] ([`run`][satdrag_jax.runner.run], [`run_batch`][satdrag_jax.runner.run_batch], [`as_function`][satdrag_jax.runner.as_function]) ->
+  [`satdrag_jax.results`][satdrag_jax.results] ([`Result`][satdrag_jax.results.Result]);
+- [`satdrag_jax.studies`][satdrag_jax.studies] (sweeps, Monte Carlo), [`satdrag_jax.estimation`][satdrag_jax.estimation]
+  (observations, fits), [`satdrag_jax.control`][satdrag_jax.control] (lift schedules);
+- [`satdrag_jax.plotting`][satdrag_jax.plotting] (figures) and [`satdrag_jax.cli`][satdrag_jax.cli] (the ``satdrag`` command).
 
 Units: the entry points that take a scenario take and return its units (km, hours or days,
 deg, kg/m^3, as the key and field names say: ``H_km``, ``t_hours``, ``sigma_deg``);
-``stationary_regimes`` takes the nondimensional coefficients of (4.12); the modules below
-them (``analytic``, ``dynamics``, ``kepler``) work in the paper's nondimensional units:
-lengths over ``r1``, time ``tau = t sqrt(mu / r1^3)``, density over ``rho1``, angles in rad.
+[`stationary_regimes`][satdrag_jax.dynamics.attitude.stationary_regimes] takes the nondimensional coefficients of (4.12); the modules below
+them ([`satdrag_jax.dynamics`][satdrag_jax.dynamics], [`satdrag_jax.propagators`][satdrag_jax.propagators]) work in the paper's
+nondimensional units: lengths over ``r1``, time ``tau = t sqrt(mu / r1^3)``, density over
+``rho1``, angles in rad.
 """
 
-from .attitude import plot_phase_plane, run_attitude
-from .control import optimize_control
+from .control import ControlResult, optimize_control
 from .dynamics.attitude import stationary_regimes
-from .fit import least_squares
-from .models import MODELS, STATUS_NAMES, Result, as_function, run, run_batch
-from .observations import ObservationError, Observations, load_observations
+from .estimation.decay import DecayFit, fit
+from .estimation.least_squares import FitResult, least_squares
+from .estimation.observations import (
+    ObservationError,
+    Observations,
+    load_observations,
+    read_csv,
+    read_tle,
+)
+from .estimation.timing import TimingResiduals, timing_residuals
+from .plotting.attitude import plot_phase_plane
+from .propagators.attitude import AttitudeRun, run_attitude
+from .results import Result
+from .runner import MODELS, analytic_coverage, as_function, run, run_batch
 from .scenario import Scenario, ScenarioError, builtin_names, load_scenario
-from .study import monte_carlo, sweep
+from .status import STATUS_NAMES
+from .studies import monte_carlo, read_table, summary, sweep
+from .version import __version__
 
 __all__ = [
     "MODELS",
     "STATUS_NAMES",
+    "AttitudeRun",
+    "ControlResult",
+    "DecayFit",
+    "FitResult",
     "ObservationError",
     "Observations",
     "Result",
     "Scenario",
     "ScenarioError",
+    "TimingResiduals",
+    "__version__",
+    "analytic_coverage",
     "as_function",
     "builtin_names",
+    "fit",
     "least_squares",
     "load_observations",
     "load_scenario",
     "monte_carlo",
     "optimize_control",
     "plot_phase_plane",
+    "read_csv",
+    "read_table",
+    "read_tle",
     "run",
     "run_attitude",
     "run_batch",
     "stationary_regimes",
+    "summary",
     "sweep",
+    "timing_residuals",
 ]
-__version__ = "0.1.0"

@@ -26,7 +26,21 @@ import os
 import sys
 import time
 
+from . import params, studies
+from .estimation import fit
+from .estimation.observations import ObservationError, load_observations
+from .plotting.attitude import plot_phase_plane
+from .plotting.fit import plot_fit
+from .plotting.paper import paper_figure
+from .plotting.studies import plot_lifetimes
+from .propagators.attitude import REGIME_TEXT, run_attitude
+from .runner import MODELS, analytic_coverage, run
+from .scenario import ScenarioError, builtin_names, builtin_text, load_scenario
+from .studies import DEFAULT_CHUNK_SIZE, DEFAULT_MODEL, MODEL_CHUNK_SIZE, summary
+from .studies.storage import check_out_path
+
 EXIT_USAGE = 2
+"""Exit status of bad input (a usage error or a refused value)."""
 
 
 def _one_line(message) -> str:
@@ -54,7 +68,7 @@ def _setup_jax():
             pass  # an unwritable cache only costs compile time
 
 
-def _host_devices():
+def host_devices():
     """One host device per core for a study (its members are split over the local devices).
 
     XLA_FLAGS is read when JAX's backend starts, so this acts in a fresh ``satdrag`` process;
@@ -81,9 +95,8 @@ def _json(obj) -> str:
     return json.dumps(clean(obj), allow_nan=False)
 
 
-def _parse_sets(items):
-    from .scenario import ScenarioError
-
+def parse_sets(items):
+    """The ``--set section.key=value`` items as a dict of overrides (values still text)."""
     out = {}
     for item in items or ():
         key, sep, value = item.partition("=")
@@ -122,11 +135,7 @@ def _summary(name, model, config, result, wall):
 
 
 def _cmd_run(args):
-    from . import params
-    from .models import run
-    from .scenario import load_scenario
-
-    sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    sc = load_scenario(args.scenario, **parse_sets(args.set))
     _setup_jax()  # only once the input is known to be good
     t0 = time.perf_counter()
     result = run(sc, model=args.model)
@@ -147,10 +156,7 @@ def _cmd_run(args):
 def _cmd_compare(args):
     import math
 
-    from .models import MODELS, analytic_coverage, run
-    from .scenario import load_scenario
-
-    sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    sc = load_scenario(args.scenario, **parse_sets(args.set))
     _setup_jax()
     rows = []
     for model in MODELS:
@@ -196,8 +202,6 @@ def _cmd_compare(args):
 
 
 def _cmd_figure(args):
-    from .plots import paper_figure
-
     _check_plot(args.out, "--out")
     _setup_jax()
     ends = {}
@@ -214,8 +218,6 @@ def _cmd_figure(args):
 
 
 def _cmd_scenarios(args):
-    from .scenario import builtin_names, builtin_text
-
     for name in builtin_names():
         first = builtin_text(name).splitlines()[0].lstrip("# ").strip()
         print(f"{name:20s} {first}")
@@ -223,8 +225,6 @@ def _cmd_scenarios(args):
 
 
 def _cmd_show(args):
-    from .scenario import builtin_names, builtin_text, load_scenario
-
     if args.scenario in builtin_names():
         print(builtin_text(args.scenario), end="")
     else:
@@ -233,8 +233,6 @@ def _cmd_show(args):
 
 
 def _attitude_summary(rep):
-    from .attitude import REGIME_TEXT
-
     lines = []
     head = f"{rep['scenario']}: "
     if rep["mode"] == "resonance":
@@ -280,13 +278,9 @@ def _attitude_summary(rep):
 
 
 def _cmd_attitude(args):
-    from .scenario import load_scenario
-
-    sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    sc = load_scenario(args.scenario, **parse_sets(args.set))
     _check_plot(args.plot)
     _setup_jax()
-    from .attitude import plot_phase_plane, run_attitude
-
     run = run_attitude(sc)
     if args.plot is not None:
         _write_plot(lambda path: plot_phase_plane(run, path), args.plot)
@@ -302,8 +296,6 @@ def _cmd_attitude(args):
 def _check_plot(path, flag="--plot"):
     """Refuse, before any computing, a PNG path that cannot be written: not ``NAME.png``, a
     directory, a missing or unwritable folder, or no matplotlib."""
-    from .scenario import ScenarioError
-
     if path is None:
         return
     folder = os.path.dirname(os.path.abspath(path))
@@ -324,8 +316,6 @@ def _check_plot(path, flag="--plot"):
 
 def _write_plot(draw, path, flag="--plot"):
     """``draw(path)``, an error writing it said in one line."""
-    from .scenario import ScenarioError
-
     try:
         draw(path)
     except OSError as exc:
@@ -333,8 +323,6 @@ def _write_plot(draw, path, flag="--plot"):
 
 
 def _study_report(kind, sc, args, df, wall):
-    from .study import summary
-
     rep = {"scenario": sc.name, "kind": kind, "model": args.model, **summary(df), "wall_s": wall,
            "members_per_s": len(df) / wall if wall > 0 else None, "out": args.out}
     if kind == "montecarlo":
@@ -363,18 +351,15 @@ def _run_study(kind, args):
     stay for --resume)."""
     import signal
 
-    from . import study
-    from .scenario import load_scenario
-
-    sc = load_scenario(args.scenario, **_parse_sets(args.set))
+    sc = load_scenario(args.scenario, **parse_sets(args.set))
     if kind == "sweep":
-        grid = dict(study.parse_grid(g) for g in args.grid)
+        grid = dict(studies.parse_grid(g) for g in args.grid)
     else:
-        dists = dict(study.parse_dist(d) for d in args.dist)
+        dists = dict(studies.parse_dist(d) for d in args.dist)
         _check_plot(args.plot)
     if args.out is not None:
-        study.check_out_path(args.out)
-    _host_devices()
+        check_out_path(args.out)
+    host_devices()
     _setup_jax()
 
     def stop(signum, frame):
@@ -384,11 +369,11 @@ def _run_study(kind, args):
     t0 = time.perf_counter()
     try:
         if kind == "sweep":
-            df = study.sweep(sc, grid, model=args.model, out=args.out, chunk_size=args.chunk,
-                             resume=args.resume)
+            df = studies.sweep(sc, grid, model=args.model, out=args.out, chunk_size=args.chunk,
+                               resume=args.resume)
         else:
-            df = study.monte_carlo(sc, dists, n=args.n, seed=args.seed, model=args.model,
-                                   out=args.out, chunk_size=args.chunk, resume=args.resume)
+            df = studies.monte_carlo(sc, dists, n=args.n, seed=args.seed, model=args.model,
+                                     out=args.out, chunk_size=args.chunk, resume=args.resume)
     except KeyboardInterrupt:
         if args.out is not None:
             print(f"satdrag: interrupted; finished chunks are saved in {args.out}.chunks: run "
@@ -399,7 +384,7 @@ def _run_study(kind, args):
         signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
     if kind == "montecarlo" and args.plot is not None:
-        _write_plot(lambda path: study.plot_lifetimes(
+        _write_plot(lambda path: plot_lifetimes(
             df, path, title=f"{sc.name}: {len(df)} members, {args.model}"), args.plot)
     _study_report(kind, sc, args, df, wall)
     return 0
@@ -456,9 +441,6 @@ def _fit_summary(res):
 
 
 def _cmd_fit(args):
-    from .observations import ObservationError, load_observations
-    from .scenario import ScenarioError, load_scenario
-
     try:
         obs = load_observations(args.observations)
     except ObservationError as exc:
@@ -477,8 +459,6 @@ def _cmd_fit(args):
     keys = tuple(k.strip() for k in params.split(",") if k.strip())
     _check_plot(args.plot)
     _setup_jax()
-    from .fit import fit, plot_fit
-
     history = {}
     if args.density_history:
         history = {"density_history": True if args.knots is None else args.knots,
@@ -525,8 +505,6 @@ def _nonnegative_float(text):
 
 
 def _add_study_options(p, models):
-    from .study import DEFAULT_CHUNK_SIZE, DEFAULT_MODEL, MODEL_CHUNK_SIZE
-
     p.add_argument("scenario", help="built-in name (see `satdrag scenarios`) or path to a TOML file")
     p.add_argument("--model", default=DEFAULT_MODEL, choices=models)
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
@@ -544,8 +522,6 @@ def build_parser():
 
     Its ``error`` prints one line and exits with status 2.
     """
-    from .models import MODELS
-
     parser = _Parser(prog="satdrag", description="Satellite orbit evolution under aerodynamic forces.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("run", help="integrate one scenario")
@@ -610,7 +586,7 @@ def build_parser():
     p.add_argument("--smoothing", type=_nonnegative_float, metavar="LAMBDA",
                    help="weight of the roughness penalty LAMBDA * integral of s''(t)^2 dt, t in "
                    "years (>= 0; default: a prior of a solar cycle's roughness, "
-                   "satdrag_jax.fit.default_smoothing, 50 for 26 knots over 25 years)")
+                   "satdrag_jax.estimation.default_smoothing, 50 for 26 knots over 25 years)")
     p.set_defaults(func=_cmd_fit)
     return parser
 
@@ -623,14 +599,12 @@ def main(argv=None) -> int:
 
     Returns:
         The exit status: 0 on success, 1 when ``run`` ends step_limit or invalid, ``attitude``
-        not ok or ``fit`` not converged, 2 (:data:`EXIT_USAGE`) for bad input (a
-        :class:`~satdrag_jax.scenario.ScenarioError`, printed as one line ``satdrag: error:
+        not ok or ``fit`` not converged, 2 ([`EXIT_USAGE`][satdrag_jax.cli.EXIT_USAGE]) for bad input (a
+        [`ScenarioError`][satdrag_jax.scenario.ScenarioError], printed as one line ``satdrag: error:
         ...``), 130 when interrupted. A usage error exits with status 2 from the parser.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .scenario import ScenarioError
-
     try:
         return args.func(args)
     except ScenarioError as exc:

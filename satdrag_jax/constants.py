@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-#: Earth's gravitational parameter, km^3 / s^2 (SEED-NOTES.md).
 MU_KM3_S2 = 398600.4418
-#: Earth's equatorial radius, km, used for altitudes (SEED-NOTES.md).
+"""Earth's gravitational parameter, km^3 / s^2 (WGS-84 / EGM96 value)."""
 R_E_KM = 6378.137
+"""Earth's equatorial radius, km, used for altitudes (WGS-84)."""
 
 SECONDS_PER_HOUR = 3600.0
 HOURS_PER_DAY = 24.0
@@ -22,7 +22,7 @@ HOURS_PER_DAY = 24.0
 def time_unit_s(r1_km):
     """Seconds per unit of the nondimensional time ``tau``: ``sqrt(r1**3 / mu)``, ``r1`` in km.
 
-    From ``tau = t sqrt(mu / r1^3)`` (section 1, before eq. (1.5)), ``mu`` = :data:`MU_KM3_S2`.
+    From ``tau = t sqrt(mu / r1^3)`` (section 1, before eq. (1.5)), ``mu`` = [`MU_KM3_S2`][satdrag_jax.constants.MU_KM3_S2].
     """
     return jnp.sqrt(r1_km**3 / MU_KM3_S2)
 

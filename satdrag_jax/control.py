@@ -9,7 +9,7 @@ lift is instead a bounded smooth function of the true anomaly,
 
 so ``|Cy| <= C1`` holds by construction while the Fourier coefficients are unbounded. The
 averaged model (the exact right-hand sides averaged over a revolution by Gauss-Legendre
-quadrature, :func:`satdrag_jax.dynamics.averaged.rates` with its ``lift`` argument) is
+quadrature, [`rates`][satdrag_jax.dynamics.averaged.rates] with its ``lift`` argument) is
 integrated to a horizon, and optax's Adam tunes the coefficients to maximise the perigee
 radius gain there.
 
@@ -38,14 +38,14 @@ zero and the loop stops: "at least as good as (2.1)" holds to round-off, on the 
 quadrature.
 
 Propagation. The horizon is a fixed time and the averaged solution is smooth, so the averaged
-system is integrated by classical RK4 on ``lax.scan`` (:func:`satdrag_jax.integrate.rk4_segment`)
+system is integrated by classical RK4 on ``lax.scan`` ([`rk4_segment`][satdrag_jax.integrate.rk4.rk4_segment])
 in ``rk4_steps`` equal steps. Its forward-mode derivative compiles in about 30 s on a loaded
-2-core machine, where that of the adaptive slow propagator (:func:`satdrag_jax.slow.propagate`)
+2-core machine, where that of the adaptive slow propagator ([`propagate`][satdrag_jax.propagators.averaged.propagate])
 took 4 minutes. With the default 32
 steps the gain of (2.1) in paper-2-raise is within 3e-12 km of 128 steps at 5 days and 1e-9
 km at 30 days, and within 2e-9 km (5 days) and 3e-7 km (30 days) of the adaptive solver at
 its ``averaged_rtol = 1e-7``. The control (2.1) is flown by the library's switched-law rates
-(:func:`satdrag_jax.slow.averaged_rates`) and the same integrator.
+([`averaged_rates`][satdrag_jax.propagators.averaged.averaged_rates]) and the same integrator.
 """
 
 from __future__ import annotations
@@ -60,34 +60,35 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import slow
-from .dynamics import averaged as _avg
-from .dynamics.exact import Forces, P, eccentricity
-from .integrate import rk4_segment
+from .dynamics.exact import P, eccentricity
+from .integrate.rk4 import rk4_segment
 from .params import Config, build, split
-from .propagate import INVALID, REENTERED, STOPPED, initial_state
+from .propagators.averaged import averaged_rates
+from .propagators.exact import INVALID, REENTERED, STOPPED, initial_state
+from .runner import check_model
 from .scenario import STOP_KEYS, Scenario, ScenarioError, load_scenario
 
 MAX_HARMONICS = 16
-#: Adam's second-moment decay: short, as the gradient of a saturating schedule falls
-#: geometrically and a long memory of its early size would stall the steps.
 ADAM_B2 = 0.9
-#: Points of the schedule grid returned for plotting, over ``theta in [-pi, pi]``.
+"""Adam's second-moment decay: short, as the gradient of a saturating schedule falls
+geometrically and a long memory of its early size would stall the steps.
+"""
 GRID_POINTS = 361
+"""Points of the schedule grid returned for plotting, over ``theta in [-pi, pi]``."""
 
 
 class ControlResult(NamedTuple):
-    """Outcome of :func:`optimize_control` (NumPy values).
+    """Outcome of [`optimize_control`][satdrag_jax.control.optimize_control] (NumPy values).
 
     Attributes:
         coefficients: ``(a0, a1, b1, ..., aK, bK)`` of the optimised schedule (see
-            :func:`fourier_lift`), shape ``(2K + 1,)``.
+            [`fourier_lift`][satdrag_jax.control.fourier_lift]), shape ``(2K + 1,)``.
         c1: the lift bound ``C1`` (``vehicle.c1``), nondimensional.
         horizon_days: the horizon, days.
         gain_km: perigee radius gain ``r_pi(horizon) - r_pi(0)`` of the optimised schedule, km.
         gain_bang_bang_km: the same for the control (2.1), same model and horizon, km.
         status: the optimised run's status code (0 stopped at the horizon, 1 re-entered before
-            it, 3 invalid; see :data:`satdrag_jax.STATUS_NAMES`).
+            it, 3 invalid; see [`STATUS_NAMES`][satdrag_jax.status.STATUS_NAMES]).
         status_bang_bang: the (2.1) run's status code.
         iterations: Adam iterations made (objective evaluations).
         history: the gain at each iteration, km, shape ``(iterations,)``.
@@ -144,7 +145,7 @@ def _horizon(coeffs, values: dict, config: Config, n: int):
     """Fly a schedule to the horizon in ``n`` RK4 steps of the averaged system.
 
     Args:
-        coeffs: :func:`fourier_lift` coefficients, or ``None`` for the control (2.1).
+        coeffs: [`fourier_lift`][satdrag_jax.control.fourier_lift] coefficients, or ``None`` for the control (2.1).
         values: float scenario values (``stop.days`` the horizon).
         config: static configuration (``control = "none"``).
         n: static number of steps.
@@ -155,16 +156,11 @@ def _horizon(coeffs, values: dict, config: Config, n: int):
     if coeffs is None:  # the library's switched law, as run(model="averaged") flies it
         config = config._replace(control="perigee-raise")
         prm = build(values, config)
-        averaged = slow.averaged_rates(config, prm, config.quadrature_nodes)
+        lift = None
     else:
         prm = build(values, config)
         lift = fourier_lift(coeffs, prm.c1)
-        forces = Forces(prm.eps, prm.cx, jnp.zeros_like(prm.cx), prm.cn)  # cy: the schedule's
-
-        def averaged(y):
-            return _avg.rates(y, forces, forces, prm.atmosphere, prm.cutoff, config.lateral,
-                              config.quadrature_nodes, lift=lift)
-
+    averaged = averaged_rates(config, prm, config.quadrature_nodes, lift=lift)
     y0, _ = initial_state(prm)
     seg = rk4_segment(lambda tau, y, args: averaged(y), 0.0, prm.tau_stop, y0, n, None)
     y = seg.y
@@ -179,7 +175,7 @@ def _horizon(coeffs, values: dict, config: Config, n: int):
 
 
 @functools.lru_cache(maxsize=16)
-def _value_and_grad(config: Config, n: int) -> Callable:
+def value_and_grad(config: Config, n: int) -> Callable:
     """Jitted ``(coeffs, values) -> (d gain / d coeffs, (gain_km, status))``.
 
     Forward mode (``jax.jacfwd``): the coefficient vector is short. Cached per static choice;
@@ -194,12 +190,12 @@ def _value_and_grad(config: Config, n: int) -> Callable:
 
 
 @functools.lru_cache(maxsize=16)
-def _bang_bang(config: Config, n: int) -> Callable:
+def bang_bang(config: Config, n: int) -> Callable:
     """Jitted ``values -> (gain_km, status)`` of the control (2.1), same model and steps."""
     return jax.jit(lambda values: _horizon(None, values, config, n))
 
 
-def _horizon_problem(scenario: Scenario, horizon_days: float):
+def horizon_problem(scenario: Scenario, horizon_days: float):
     """Static config and values of the scenario flown with a schedule up to the horizon.
 
     The scenario's own lift (``vehicle.control``, ``vehicle.cy``) is replaced by the schedule,
@@ -243,7 +239,7 @@ def optimize_control(scenario: Scenario | str, horizon_days: float, harmonics: i
     """Tune a lift schedule ``Cy(theta) = C1 tanh(s(theta))`` to raise the perigee.
 
     The scenario is flown with the averaged model from its initial orbit for ``horizon_days``
-    (its stops replaced by the horizon), its lift replaced by :func:`fourier_lift` with the
+    (its stops replaced by the horizon), its lift replaced by [`fourier_lift`][satdrag_jax.control.fourier_lift] with the
     bound ``C1 = vehicle.c1``, and Adam (optax) maximises the perigee radius gain at the
     horizon. The gradient is forward-mode through the RK4 integration; one function of the
     coefficient vector is compiled and reused for every step (and for every horizon). Adam
@@ -253,7 +249,7 @@ def optimize_control(scenario: Scenario | str, horizon_days: float, harmonics: i
     best match it, which it does once it saturates.
 
     Args:
-        scenario: a :class:`~satdrag_jax.scenario.Scenario` or a built-in name / path.
+        scenario: a [`Scenario`][satdrag_jax.scenario.Scenario] or a built-in name / path.
         horizon_days: length of the run, days (> 0).
         harmonics: ``K``, the number of Fourier harmonics of ``s`` (1 to 16).
         objective: ``"perigee"``, the only one provided: a lifetime objective needs its stop
@@ -266,7 +262,7 @@ def optimize_control(scenario: Scenario | str, horizon_days: float, harmonics: i
         rk4_steps: RK4 steps over the horizon (static, >= 1).
 
     Returns:
-        :class:`ControlResult`.
+        [`ControlResult`][satdrag_jax.control.ControlResult].
 
     Raises:
         ScenarioError: an argument out of range (the message names it and the allowed range),
@@ -276,10 +272,8 @@ def optimize_control(scenario: Scenario | str, horizon_days: float, harmonics: i
     """
     import optax
 
-    from .models import _check_model
-
     t0 = time.perf_counter()
-    _check_model("averaged")  # float64 on
+    check_model("averaged")  # float64 on
     sc = load_scenario(scenario)
     _check("horizon_days", horizon_days, _is_number(horizon_days) and horizon_days > 0,
            "a positive finite number of days")
@@ -302,8 +296,8 @@ def optimize_control(scenario: Scenario | str, horizon_days: float, harmonics: i
         n = 2 * harmonics + 1
         _check("init", x.tolist(), x.shape == (n,) and bool(np.all(np.isfinite(x))),
                f"{n} finite coefficients (a0, a1, b1, ..., a{harmonics}, b{harmonics})")
-    config, values = _horizon_problem(sc, horizon_days)
-    vg = _value_and_grad(config, rk4_steps)
+    config, values = horizon_problem(sc, horizon_days)
+    vg = value_and_grad(config, rk4_steps)
     opt = optax.adam(learning_rate, b2=ADAM_B2)
     z = jnp.arcsinh(jnp.asarray(x))
     state = opt.init(z)
@@ -328,7 +322,7 @@ def optimize_control(scenario: Scenario | str, horizon_days: float, harmonics: i
         z = optax.apply_updates(z, updates)
     x = jnp.sinh(best_z)
     _, (gain, status) = vg(x, values)
-    gain_bb, status_bb = _bang_bang(config, rk4_steps)(values)
+    gain_bb, status_bb = bang_bang(config, rk4_steps)(values)
     theta = np.linspace(-np.pi, np.pi, GRID_POINTS)
     return ControlResult(
         coefficients=np.asarray(x), c1=c1, horizon_days=float(horizon_days), gain_km=float(gain),

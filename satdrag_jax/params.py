@@ -1,17 +1,17 @@
 """From scenario values to the nondimensional parameters the models use.
 
-:func:`split` separates a :class:`~satdrag_jax.scenario.Scenario` into a static
-:class:`Config` (strings and integers: what to compile) and a dict of float values (what can
-be swept, traced and differentiated). :func:`build` turns those values into a
-:class:`Params` pytree with pure ``jax.numpy`` arithmetic, so a gradient with respect to
+[`split`][satdrag_jax.params.split] separates a [`Scenario`][satdrag_jax.scenario.Scenario] into a static
+[`Config`][satdrag_jax.params.Config] (strings and integers: what to compile) and a dict of float values (what can
+be swept, traced and differentiated). [`build`][satdrag_jax.params.build] turns those values into a
+[`Params`][satdrag_jax.params.Params] pytree with pure ``jax.numpy`` arithmetic, so a gradient with respect to
 ``atmosphere.H_km`` or ``orbit.e0`` flows through the unit conversions.
 
 The msis atmosphere is the one static table: its activity (F10.7, its 81-day mean, Ap, the
-day of the year) is part of the :class:`Config`, its profile is computed once per activity
-with pymsis (:func:`satdrag_jax.atmosphere.msis_table`, cached) and enters :func:`build` as
+day of the year) is part of the [`Config`][satdrag_jax.params.Config], its profile is computed once per activity
+with pymsis ([`msis_table`][satdrag_jax.atmosphere.msis.msis_table], cached) and enters [`build`][satdrag_jax.params.build] as
 constants, normalised at the traced ``r1``. With ``atmosphere.activity = "history"`` the
 config holds the history's start date and Ap instead, and the profiles at the grid fluxes
-with the daily flux history enter as constants (:func:`msis_history_atmosphere`); the start
+with the daily flux history enter as constants ([`msis_history_atmosphere`][satdrag_jax.params.msis_history_atmosphere]); the start
 within the history, ``atmosphere.date_offset_days``, is traced.
 """
 
@@ -21,7 +21,15 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .atmosphere import ActivityLogSpline, Exponential, PiecewiseExponential, TabulatedLogSpline
+from .atmosphere.laws import Exponential, PiecewiseExponential, TabulatedLogSpline
+from .atmosphere.msis import (
+    ActivityLogSpline,
+    ap_log_factor_history,
+    msis_activity_table,
+    msis_flux_nodes,
+    msis_table,
+)
+from .atmosphere.space_weather import flux_history
 from .constants import HOURS_PER_DAY, R_E_KM, hours_to_tau
 from .scenario import (
     MSIS_ACTIVITY_KEYS,
@@ -110,7 +118,7 @@ def split(scenario: Scenario) -> tuple[Config, dict[str, float]]:
     """Static configuration and float values (dotted keys) of a scenario.
 
     The values keep the scenario's units (``_km``, ``_deg``, ``_days``, ``_kg_m3``, ...);
-    :func:`build` converts them. The msis activity keys go into the config, not the values.
+    [`build`][satdrag_jax.params.build] converts them. The msis activity keys go into the config, not the values.
     """
     v = scenario.values
     history = v["atmosphere.model"] == "msis" and history_activity(v)
@@ -145,7 +153,7 @@ def msis_atmosphere(config: Config, r1_km):
     """The msis profile of ``config.msis`` normalised at ``r1_km``, and ``ln rho(r1)`` (kg/m^3).
 
     Args:
-        config: a :class:`Config` with ``msis = (f107 sfu, f107a sfu, ap, day_of_year)``.
+        config: a [`Config`][satdrag_jax.params.Config] with ``msis = (f107 sfu, f107a sfu, ap, day_of_year)``.
         r1_km: the drag radius, km (traceable).
 
     Returns:
@@ -155,8 +163,6 @@ def msis_atmosphere(config: Config, r1_km):
     Raises:
         ScenarioError: if the optional package pymsis is not installed.
     """
-    from .atmosphere import msis_table
-
     try:
         table = msis_table(*config.msis)
     except ImportError as exc:
@@ -171,14 +177,14 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
     """The msis law driven by the flux history of ``config.msis_history``, and ``ln rho1``.
 
     The 81-day mean flux of the space-weather file from the history's date on
-    (:func:`satdrag_jax.atmosphere.flux_history`), the profiles tabulated at the lattice
-    fluxes that cover it (:func:`~satdrag_jax.atmosphere.msis_flux_nodes`; cached), the daily
+    ([`flux_history`][satdrag_jax.atmosphere.space_weather.flux_history]), the profiles tabulated at the lattice
+    fluxes that cover it ([`msis_flux_nodes`][satdrag_jax.atmosphere.msis.msis_flux_nodes]; cached), the daily
     F10.7 taken equal to the mean and Ap fixed; with ``config.msis_ap_history`` the density is
     also multiplied by the response to the file's daily Ap
-    (:func:`~satdrag_jax.atmosphere.ap_log_factor_history`, cached).
+    ([`ap_log_factor_history`][satdrag_jax.atmosphere.msis.ap_log_factor_history], cached).
 
     Args:
-        config: a :class:`Config` with ``msis_history = (date, ap)``.
+        config: a [`Config`][satdrag_jax.params.Config] with ``msis_history = (date, ap)``.
         r1_km: the drag radius, km (traceable).
         start_days: the run starts this many days after 00:00 UT of the date (traceable).
         flux_exponent: the correction ``(F / F(0))**flux_exponent`` to NRLMSIS's density
@@ -195,14 +201,6 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
     Raises:
         ScenarioError: if the optional package pymsis is not installed.
     """
-    from .atmosphere import (
-        ActivityLogSpline,
-        ap_log_factor_history,
-        flux_history,
-        msis_activity_table,
-        msis_flux_nodes,
-    )
-
     date, ap = config.msis_history
     flux = flux_history(date)
     try:
@@ -215,7 +213,7 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
 
 
 def build(values: dict, config: Config) -> Params:
-    """Nondimensional :class:`Params` from float values keyed by dotted scenario keys.
+    """Nondimensional [`Params`][satdrag_jax.params.Params] from float values keyed by dotted scenario keys.
 
     Pure ``jax.numpy``: traceable, vmappable and differentiable in every value. Lengths are
     divided by ``r1`` (``atmosphere.r1_km``), angles converted from deg to rad,

@@ -3,10 +3,10 @@
 A scenario is the project's public contract: one TOML file with the sections ``[orbit]``,
 ``[atmosphere]``, ``[vehicle]``, ``[stop]`` and optionally ``[solver]`` and ``[attitude]`` (motion
 about the centre of mass, section 4), units in the key names.
-:func:`load_scenario` reads a built-in name or a path, applies overrides given as dotted keys
-(``"atmosphere.H_km"``) and returns an immutable, validated :class:`Scenario`.
+[`load_scenario`][satdrag_jax.scenario.load_scenario] reads a built-in name or a path, applies overrides given as dotted keys
+(``"atmosphere.H_km"``) and returns an immutable, validated [`Scenario`][satdrag_jax.scenario.Scenario].
 
-Every problem with user input raises :class:`ScenarioError`, a ``ValueError`` whose one-line
+Every problem with user input raises [`ScenarioError`][satdrag_jax.scenario.ScenarioError], a ``ValueError`` whose one-line
 message names the field, the value given and what is allowed.
 """
 
@@ -15,34 +15,41 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import tomllib
-
+from .atmosphere.msis import MSIS_DEFAULT_ACTIVITY
+from .atmosphere.space_weather import flux_history, space_weather_activity
 from .constants import R_E_KM
+from .dynamics.lift import CONTROLS
 
 
 class ScenarioError(ValueError):
     """Invalid scenario input; the message names the field, its value and what is allowed."""
 
 
-CONTROLS = ("none", "perigee-raise", "perigee-lower")
 ATMOSPHERES = ("exponential", "piecewise-exponential", "msis")
+"""Density laws (``atmosphere.model``)."""
 ACTIVITIES = ("constant", "history")
+"""How NRLMSIS's solar flux is given (``atmosphere.activity``)."""
 GEOMAGNETIC = ("constant", "history")
+"""How NRLMSIS's Ap is given (``atmosphere.geomagnetic``)."""
 METHODS = ("rk4", "adaptive", "collocation")
+"""Integrators of the exact model's drag arcs (``solver.method``)."""
 
-# Mutually exclusive groups: exactly one member of the size group; eps or its three factors.
 SIZE_KEYS = ("orbit.p0_km", "orbit.rp0_km", "orbit.hp0_km")
+"""The initial orbit's size: exactly one of these is given."""
 EPS_FACTORS = ("vehicle.rho1_kg_m3", "vehicle.area_m2", "vehicle.mass_kg")
+"""The factors of ``vehicle.eps``: either ``eps`` or all three are given."""
 STOP_KEYS = ("stop.e", "stop.perigee_altitude_km", "stop.days")
-# The activity that NRLMSIS is tabulated for (atmosphere.model = "msis"): read when the
-# scenario is split, never traced (see satdrag_jax.params.split).
+"""The stop conditions; a run ends at the first one met."""
 MSIS_ACTIVITY_KEYS = ("atmosphere.f107", "atmosphere.f107a", "atmosphere.ap")
+"""The activity that NRLMSIS is tabulated for (``atmosphere.model = "msis"``): read when the
+scenario is split, never traced (see [`split`][satdrag_jax.params.split])."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -306,19 +313,19 @@ class Scenario:
     def replace(self, **overrides) -> Scenario:
         """A new scenario with dotted-key overrides applied (``**{"atmosphere.H_km": 25.0}``).
 
-        Validated as :func:`load_scenario` validates a file.
+        Validated as [`load_scenario`][satdrag_jax.scenario.load_scenario] validates a file.
 
         Raises:
             ScenarioError: an unknown key or an inadmissible value (the message names it).
         """
-        return _build(self.name, _nested(self.values), overrides)
+        return build_scenario(self.name, nested_values(self.values), overrides)
 
     def numeric_keys(self) -> tuple[str, ...]:
         """The keys whose values are numbers (those that can be swept or differentiated)."""
         return tuple(k for k, v in self.values.items() if _field(k).kind is float)
 
     def to_toml(self) -> str:
-        """The scenario as TOML text that :func:`load_scenario` reads back unchanged."""
+        """The scenario as TOML text that [`load_scenario`][satdrag_jax.scenario.load_scenario] reads back unchanged."""
         lines = [f'name = "{self.name}"']
         for section, fields in SCHEMA.items():
             keys = [k for k in fields if f"{section}.{k}" in self.values]
@@ -338,7 +345,8 @@ def _field(key: str) -> _Field:
     return SCHEMA[section][name]
 
 
-def _nested(values: Mapping[str, Any]) -> dict:
+def nested_values(values: Mapping[str, Any]) -> dict:
+    """Dotted keys to the file's nesting: ``{"orbit.e0": 0.2}`` -> ``{"orbit": {"e0": 0.2}}``."""
     out: dict = {}
     for key, v in values.items():
         section, _, name = key.partition(".")
@@ -350,7 +358,18 @@ def _normalise_override_key(key: str) -> str:
     return key.replace("__", ".", 1) if "." not in key else key
 
 
-def _build(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> Scenario:
+def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, Any]) -> Scenario:
+    """A validated [`Scenario`][satdrag_jax.scenario.Scenario] from the file's nested tables and dotted overrides.
+
+    Args:
+        name: the scenario's name.
+        data: sections mapped to their keys, as a TOML file nests them.
+        overrides: dotted (or ``section__key``) keys that replace or add values.
+
+    Raises:
+        ScenarioError: an unknown section or key, a value out of range, or an inconsistent
+            combination (the message names the key, its value and what is allowed).
+    """
     flat: dict[str, Any] = {}
     given: set[str] = set()  # sections present in the file or the overrides
     for section, content in data.items():
@@ -529,8 +548,6 @@ def _check_activity(values: Mapping[str, Any]) -> None:
         if key in values:
             raise ScenarioError(f"{key} = {values[key]!r}: with atmosphere.activity = 'history' "
                                 "the flux comes from the space-weather file; leave it out")
-    from .atmosphere import flux_history
-
     try:
         flux_history(date)
     except ValueError as exc:
@@ -545,12 +562,10 @@ def geomagnetic_history(values: Mapping[str, Any]) -> bool:
 def msis_history(values: Mapping[str, Any]) -> tuple[str, float]:
     """The static part of a flux-history msis scenario: ``(atmosphere.date, Ap)``.
 
-    Ap is ``atmosphere.ap``, or the moderate :data:`satdrag_jax.atmosphere.MSIS_DEFAULT_ACTIVITY`
+    Ap is ``atmosphere.ap``, or the moderate [`MSIS_DEFAULT_ACTIVITY`][satdrag_jax.atmosphere.msis.MSIS_DEFAULT_ACTIVITY]
     value (15): the Ap of the profile tables (with ``atmosphere.geomagnetic = "history"``, the
     reference of the daily Ap's factor and its value where the file has no daily Ap).
     """
-    from .atmosphere import MSIS_DEFAULT_ACTIVITY
-
     return values["atmosphere.date"], float(values.get("atmosphere.ap", MSIS_DEFAULT_ACTIVITY["ap"]))
 
 
@@ -559,8 +574,8 @@ def msis_activity(values: Mapping[str, Any]) -> tuple[float, float, float, int |
 
     Each of ``atmosphere.f107``, ``f107a``, ``ap`` is taken, in this order of precedence,
     from the scenario, from ``atmosphere.date`` (the packaged space-weather file, see
-    :func:`satdrag_jax.atmosphere.space_weather_activity`), or from the moderate default
-    :data:`satdrag_jax.atmosphere.MSIS_DEFAULT_ACTIVITY`. ``day_of_year`` is the date's (its
+    [`space_weather_activity`][satdrag_jax.atmosphere.space_weather.space_weather_activity]), or from the moderate default
+    [`MSIS_DEFAULT_ACTIVITY`][satdrag_jax.atmosphere.msis.MSIS_DEFAULT_ACTIVITY]. ``day_of_year`` is the date's (its
     season), or ``None`` without a date: the profile is then the annual mean.
 
     Raises:
@@ -568,8 +583,6 @@ def msis_activity(values: Mapping[str, Any]) -> tuple[float, float, float, int |
             in the monthly forecast) and not given.
     """
     import datetime
-
-    from .atmosphere import MSIS_DEFAULT_ACTIVITY, space_weather_activity
 
     date = values.get("atmosphere.date")
     if date is None:
@@ -615,7 +628,7 @@ def builtin_text(name: str) -> str:
     """The TOML text of a built-in scenario (with its comments).
 
     Raises:
-        FileNotFoundError: if ``name`` is not among :func:`builtin_names`.
+        FileNotFoundError: if ``name`` is not among [`builtin_names`][satdrag_jax.scenario.builtin_names].
     """
     return (resources.files("satdrag_jax") / "scenarios" / f"{name}.toml").read_text()
 
@@ -624,14 +637,14 @@ def load_scenario(name_or_path: str | Path | Scenario, **overrides) -> Scenario:
     """Load a built-in scenario by name or a TOML file by path, validate it, apply overrides.
 
     Args:
-        name_or_path: a built-in name (see :func:`builtin_names`), a path to a ``.toml`` file,
-            or an existing :class:`Scenario`.
+        name_or_path: a built-in name (see [`builtin_names`][satdrag_jax.scenario.builtin_names]), a path to a ``.toml`` file,
+            or an existing [`Scenario`][satdrag_jax.scenario.Scenario].
         **overrides: dotted keys and values, e.g. ``**{"atmosphere.H_km": 25.0}``, or
             ``atmosphere__H_km=25.0``. Setting one of ``orbit.p0_km``/``rp0_km``/``hp0_km``
             replaces whichever was set before (likewise ``vehicle.eps`` and its factors).
 
     Returns:
-        A validated, immutable :class:`Scenario`.
+        A validated, immutable [`Scenario`][satdrag_jax.scenario.Scenario].
 
     Raises:
         ScenarioError: with a one-line message naming the field, its value and what is allowed
@@ -659,4 +672,4 @@ def load_scenario(name_or_path: str | Path | Scenario, **overrides) -> Scenario:
     except ValueError as exc:  # TOMLDecodeError, or an integer of > 4300 digits
         raise ScenarioError(f"scenario {label!r}: malformed TOML ({exc})") from None
     name = data.get("name", Path(label).stem)
-    return _build(name, data, overrides)
+    return build_scenario(name, data, overrides)

@@ -19,7 +19,7 @@ def main(port, nproc, pid, spec_path, out_dir):
     jax.config.update("jax_enable_x64", True)
     jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processes=nproc,
                                process_id=pid, initialization_timeout=120)
-    from satdrag_jax import study
+    import satdrag_jax as sd
 
     spec = json.loads(Path(spec_path).read_text())
     out = Path(out_dir)
@@ -31,11 +31,11 @@ def main(port, nproc, pid, spec_path, out_dir):
 
         return progress
 
-    df = study.sweep(spec["scenario"], spec["grid"], model=spec["model"], out=out / "sweep.csv",
-                     chunk_size=spec["chunk_size"], progress=counter("sweep"))
-    mc = study.monte_carlo(spec["scenario"], spec["dists"], n=spec["n"], seed=spec["seed"],
-                           model=spec["model"], chunk_size=spec["chunk_size"],
-                           progress=counter("monte_carlo"))
+    df = sd.sweep(spec["scenario"], spec["grid"], model=spec["model"], out=out / "sweep.csv",
+                  chunk_size=spec["chunk_size"], progress=counter("sweep"))
+    mc = sd.monte_carlo(spec["scenario"], spec["dists"], n=spec["n"], seed=spec["seed"],
+                        model=spec["model"], chunk_size=spec["chunk_size"],
+                        progress=counter("monte_carlo"))
     df.to_parquet(out / f"sweep-{pid}.parquet")
     mc.to_parquet(out / f"mc-{pid}.parquet")
     info = {"process_index": jax.process_index(), "process_count": jax.process_count(),

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 import satdrag_jax as sd
-from satdrag_jax import models
 from satdrag_jax.constants import R_E_KM
 
 #: Members per batch call: every call has this shape, so no call recompiles.
@@ -149,7 +148,7 @@ def run_members(model: str, members: list[dict], static: tuple = ()) -> dict[str
     res = {f: np.concatenate(v)[:n] for f, v in out.items()}
     for k in d:
         res["in:" + k] = np.array([r[k] for r in rows[:n]], dtype=np.float64)
-    res["status_name"] = np.array([models.STATUS_NAMES[int(s)] for s in res["status"]])
+    res["status_name"] = np.array([sd.STATUS_NAMES[int(s)] for s in res["status"]])
     return res
 
 

@@ -1,4 +1,4 @@
-"""Tests of the closed forms in ``satdrag_jax.analytic``.
+"""Tests of the closed forms in ``satdrag_jax.propagators.analytic``.
 
 The closed forms come from the averaged systems (1.16)-(1.19), (2.2)-(2.3) and (3.2) by
 expansions in the small parameter ``h = H / r1`` (or ``h^{1/2}``). The tests integrate those
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad, solve_ivp
 
-from satdrag_jax import analytic
+from satdrag_jax.propagators import analytic
 
 # The paper's section-1 example (SEED-NOTES.md): p r1 = 9142 km, e0 = 0.4, perigee 10 km
 # above r1 = 6520 km, H = 20 km, eps = 1e-3, Cx = 1, Cy = 0.
@@ -275,16 +275,16 @@ def test_quadrature_converged():
     """The Gauss-Legendre sums match adaptive quadrature to round-off over the domain
     0.01 <= e <= e0 <= 0.95; half the node count already does (convergence check)."""
     cases = [(0.4, E_END), (0.4, 0.01), (0.7, 0.05), (0.9, 0.05), (0.95, 0.05), (0.4, 0.39)]
-    integrand = lambda x: float(analytic._j1_integrand(x))
+    integrand = lambda x: float(analytic.j1_integrand(x))
     for e0, e in cases:
         ref = quad(integrand, e0, e, epsabs=0.0, epsrel=1e-13, limit=200)[0]
         for n in (analytic.GAUSS_LEGENDRE_NODES, analytic.GAUSS_LEGENDRE_NODES * 3 // 4):
-            np.testing.assert_allclose(analytic._j1(e, e0, n), ref, rtol=1e-12)
+            np.testing.assert_allclose(analytic.j1(e, e0, n), ref, rtol=1e-12)
     h, rho0 = H0, rho0_of(H0)
     for c1 in (1.0, -1.0, 0.3):
         for e0, e in [(0.4, 0.2), (0.4, 0.05), (0.9, 0.05)]:
             args = (e0, RP0, rho0, h, EPS, CX, c1)
-            pairs = ((analytic._lift_integrand, False), (analytic._lift_integrand_printed, True))
+            pairs = ((analytic.lift_integrand, False), (analytic.lift_integrand_printed, True))
             for fn, paper in pairs:
                 ref = quad(_as_float(fn), e0, e, args=args, epsabs=0.0, epsrel=1e-13)[0]
                 got = analytic.duration_lift(e, *args, paper_form=paper)
@@ -321,7 +321,7 @@ def test_duration_lift_within_its_integrand_error(c1):
     for h in HS:
         sol = averaged_lift(np.array([e_end]), h, c1, dense=True)
         args = (E0, RP0, rho0_of(h), h, EPS, CX, c1)
-        f_closed = np.asarray(analytic._lift_integrand(jnp.asarray(x), *args))
+        f_closed = np.asarray(analytic.lift_integrand(jnp.asarray(x), *args))
         # The integrand is 1/(2.2), as written in this file, along (2.7).
         d_closed = np.asarray(analytic.perigee_radius_lift(x, E0, RP0, h, CX, c1)) - RP0
         np.testing.assert_allclose(f_closed, 1.0 / lift_de_dtau(x, d_closed, h, c1), rtol=1e-12)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from satdrag_jax import models
-from satdrag_jax.atmosphere import STANDARD_TABLE, PiecewiseExponential
+import satdrag_jax as sd
+from satdrag_jax.atmosphere.laws import STANDARD_TABLE, PiecewiseExponential
 from satdrag_jax.constants import R_E_KM
 from satdrag_jax.scenario import load_scenario
 
@@ -52,7 +52,7 @@ def test_scale_height_and_cutoff():
 def runs():
     sc = load_scenario("paper-1", **{"atmosphere.model": "piecewise-exponential",
                                      "orbit.hp0_km": 200.0, "stop.e": 0.3, "vehicle.eps": 2e-3})
-    return sc, {m: models.run(sc, model=m) for m in ("exact", "averaged", "laplace")}
+    return sc, {m: sd.run(sc, model=m) for m in ("exact", "averaged", "laplace")}
 
 
 def test_every_model_runs_on_it(runs):
@@ -65,7 +65,7 @@ def test_every_model_runs_on_it(runs):
     # Laplace uses the local scale height at perigee: flagged, never "inside validity".
     assert not la.in_validity and av.in_validity
     # The closed forms with the local scale height at the initial perigee: flagged too.
-    an = models.run(sc, model="analytic")
+    an = sd.run(sc, model="analytic")
     assert an.status_name == "stopped" and not an.in_validity
     assert abs(an.t_hours / ex.t_hours - 1.0) < 0.05  # measured 3.2 %: H varies 22-30 km here
 
@@ -76,8 +76,8 @@ def test_quadrature_converges_despite_the_layer_kinks(runs):
     # against 256). At the default 16 nodes the quadrature error stays under the first
     # approximation's own O(eps) error; more nodes (solver.quadrature_nodes) buy accuracy.
     sc, r = runs
-    fine = models.run(sc.replace(**{"solver.quadrature_nodes": 128}), model="averaged")
-    mid = models.run(sc.replace(**{"solver.quadrature_nodes": 64}), model="averaged")
+    fine = sd.run(sc.replace(**{"solver.quadrature_nodes": 128}), model="averaged")
+    mid = sd.run(sc.replace(**{"solver.quadrature_nodes": 64}), model="averaged")
     model_error = abs(r["averaged"].t_hours / r["exact"].t_hours - 1.0)
     assert abs(r["averaged"].t_hours / fine.t_hours - 1.0) < max(model_error, 5e-4)
     assert abs(mid.t_hours / fine.t_hours - 1.0) < 1.5e-4

@@ -17,11 +17,11 @@ import pytest
 from scipy.optimize import brentq
 
 import satdrag_jax as sd
-from satdrag_jax import attitude as att
-from satdrag_jax.atmosphere import Exponential
+from satdrag_jax.atmosphere.laws import Exponential
 from satdrag_jax.cli import main
 from satdrag_jax.dynamics import attitude as dyn
-from satdrag_jax.integrate import rk4_segment
+from satdrag_jax.integrate.rk4 import rk4_segment
+from satdrag_jax.propagators import attitude as att
 
 P0, E0, H0 = 1.2, 0.2, 20.0 / 6520.0
 B_CAPTURE = 6.25  # b of attitude-resonance-1: C2 = 2.13, two stationary regimes
@@ -183,11 +183,11 @@ def test_mean_anomaly_perturbation_4_11(scaling):
 
 
 def test_no_recompilation_when_only_values_change(scaling):
-    before = att._exact_history._cache_size()
+    before = att.exact_history._cache_size()
     st = _setup(0.03, b=5.0, **{"attitude.span_kappa_tau": 3.0, "attitude.f": -1})
     att.integrate_exact(st)
     att.integrate_averaged(st)
-    assert att._exact_history._cache_size() == before
+    assert att.exact_history._cache_size() == before
 
 
 # --- stationary regimes and their stability --------------------------------------------------
@@ -298,9 +298,9 @@ def test_4_14_regimes_perpendicular_to_the_apsides(f):
         if stable:
             assert dev < 0.15 + 2 * abs(shift) + 2 * kappa
             # and (4.14) itself follows the exact motion to O(kappa)
-            ws = np.asarray(att._averaged_history(jnp.array([s2.gamma0, 0.0]),
-                                                  jnp.asarray(ex["tau"][-1]),
-                                                  s2.averaged_args(), 4096, simplified=True))
+            ws = np.asarray(att.averaged_history(jnp.array([s2.gamma0, 0.0]),
+                                                 jnp.asarray(ex["tau"][-1]),
+                                                 s2.averaged_args(), 4096, simplified=True))
             tau = np.linspace(0.0, ex["tau"][-1], ws.shape[0])
             assert np.max(np.abs(ex["gamma"] - np.interp(ex["tau"], tau, ws[:, 0]))) < 5 * kappa
         else:
@@ -369,7 +369,7 @@ def test_scenarios_without_attitude_are_unchanged():
 
 def test_attitude_needs_the_exponential_atmosphere():
     """Section 4 is built on (1.3): another density law is a one-line error, not a crash."""
-    from satdrag_jax import attitude
+    from satdrag_jax.propagators import attitude
 
     with pytest.raises(sd.ScenarioError) as info:
         attitude.setup("attitude-resonance-1", **{"atmosphere.model": "msis"})

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import satdrag_jax as sd
-from satdrag_jax import models
+from satdrag_jax import runner
+from satdrag_jax.params import split
 
 SHORT = {"stop.e": 0.0, "stop.days": 0.5}  # about five revolutions: cheap to loop over
 
@@ -15,7 +16,7 @@ def test_batch_of_1024_equals_the_loop_and_compiles_once():
     sc = sd.load_scenario("paper-1", **SHORT)
     H = np.linspace(15.0, 25.0, 1024)
     batch = sd.run_batch(sc, {"atmosphere.H_km": H})
-    fn = models._jitted_batch(*_batch_key(sc, ("atmosphere.H_km",)))
+    fn = runner.batch_function(*_batch_key(sc, ("atmosphere.H_km",)))
     sd.run_batch(sc, {"atmosphere.H_km": H[::-1].copy()})
     assert fn._cache_size() == 1  # new values, same shape: no recompilation
     looped = [sd.run(sd.load_scenario(sc, **{"atmosphere.H_km": h})) for h in H]
@@ -29,7 +30,7 @@ def test_batch_of_1024_equals_the_loop_and_compiles_once():
 
 
 def _batch_key(sc, keys):
-    config, _ = models.split(sc)
+    config, _ = split(sc)
     return config, "exact", keys
 
 
@@ -55,10 +56,10 @@ def test_stopped_members_cost_a_batch_nothing(monkeypatch):
     stopped must integrate nothing. Counted in evaluations of the exact right-hand side (a
     callback in it): for each step of a batched loop the batch takes the larger of its
     members' step counts, so a batch costs at most what its members cost in batches of copies
-    of themselves. The low member re-enters after 6 h; its state below the surface once
-    drove the adaptive steps to the step limit on every pass the high one still made (this
-    pair over 2 days: 10 s instead of 0.04 s; the count then exceeds the bound many times
-    over)."""
+    of themselves. The low member re-enters after 6 h; integrated on, its state below the
+    surface would drive the adaptive steps to the step limit on every pass the high one still
+    makes (this pair over 2 days: 10 s against 0.04 s; the count would exceed the bound many
+    times over)."""
     from satdrag_jax.dynamics import exact
 
     calls, limit = [0], [np.inf]
@@ -75,7 +76,7 @@ def test_stopped_members_cost_a_batch_nothing(monkeypatch):
         return out
 
     monkeypatch.setattr(exact, "rates_longitude", counted)
-    models._jitted_batch.cache_clear()  # trace the counted rates, and untrace them after
+    runner.batch_function.cache_clear()  # trace the counted rates, and untrace them after
     try:
         sc = sd.load_scenario("paper-1", **{"solver.method": "adaptive", "orbit.e0": 0.02,
                                             "stop.e": 0.0, "stop.days": 1.0})
@@ -91,7 +92,7 @@ def test_stopped_members_cost_a_batch_nothing(monkeypatch):
         limit[0] = n_low + n_high
         n_mixed, s_mixed = cost([low, high])
     finally:
-        models._jitted_batch.cache_clear()
+        runner.batch_function.cache_clear()
     assert s_low == ["reentered"] * 2 and s_high == ["stopped"] * 2
     assert s_mixed == ["reentered", "stopped"]
     assert n_mixed <= n_low + n_high, (n_mixed, n_low, n_high)

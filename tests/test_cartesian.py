@@ -30,7 +30,7 @@ time (``delta t = delta theta / (dtheta/dtau)``) and held to 1e-5 relative like 
 
 The reference is converged far below these: with the Dopri8 tolerances used (rtol = atol =
 1e-14) the elements differ from a run at 5e-15 by < 3e-10 and the event time by < 3e-10
-relative (measured while writing this test; at 1e-12 the error is ~1e-8, still 100 times
+relative (measured; at 1e-12 the error is ~1e-8, still 100 times
 under the requirement), so a failure reports the element propagator, not the reference.
 """
 

@@ -57,9 +57,9 @@ def test_bang_bang_lift_equals_control():
     """``Cy(theta) = -C1 sign(theta)`` as a schedule is the control (2.1) ("perigee-raise")."""
     config, prm = _prm()
     c1 = float(prm.c1)
-    from satdrag_jax.slow import lift_pair
+    from satdrag_jax.dynamics.lift import lift_pair
 
-    cy_before, cy_after = lift_pair(config, prm)
+    cy_before, cy_after = lift_pair(config.control, prm.cy, prm.c1)
     assert (float(cy_before), float(cy_after)) == (c1, -c1)
     control = _rates(prm, Forces(prm.eps, prm.cx, cy_before, prm.cn),
                      Forces(prm.eps, prm.cx, cy_after, prm.cn), lateral=False)
@@ -99,8 +99,8 @@ def test_gradient_matches_central_differences(optimised):
     ``|fd(2h) - fd(h)|``, which bounds it here; the round-off floor is ``1e-15 * 6.5e3 km / h``.
     """
     sc = load_scenario("paper-2-raise")
-    config, values = ctl._horizon_problem(sc, HORIZON_DAYS)
-    vg = ctl._value_and_grad(config, 32)  # the fixture's compiled function
+    config, values = ctl.horizon_problem(sc, HORIZON_DAYS)
+    vg = ctl.value_and_grad(config, 32)  # the fixture's compiled function
     x = jnp.array([0.3, -0.2, -4.0, 0.5, -1.5])
     grad, _ = vg(x, values)
 
@@ -115,23 +115,23 @@ def test_gradient_matches_central_differences(optimised):
         bound = abs(fd2 - fd) + 1e-15 * 6.5e3 / h
         assert abs(float(grad[j]) - fd) <= bound, (j, float(grad[j]), fd, fd2)
         assert abs(float(grad[j])) > 1e-3  # every coefficient matters away from symmetry
-    assert ctl._value_and_grad(config, 32)._cache_size() == 1  # no recompilation
+    assert ctl.value_and_grad(config, 32)._cache_size() == 1  # no recompilation
 
 
 def test_new_horizon_does_not_recompile(optimised):
     r = optimize_control("paper-2-raise", 3.0, harmonics=HARMONICS, steps=2)
     assert r.iterations == 2 and np.isfinite(r.gain_km)
-    config, _ = ctl._horizon_problem(load_scenario("paper-2-raise"), 3.0)
-    assert ctl._value_and_grad(config, 32)._cache_size() == 1
-    assert ctl._bang_bang(config, 32)._cache_size() == 1
+    config, _ = ctl.horizon_problem(load_scenario("paper-2-raise"), 3.0)
+    assert ctl.value_and_grad(config, 32)._cache_size() == 1
+    assert ctl.bang_bang(config, 32)._cache_size() == 1
 
 
 def test_rk4_horizon_converged(optimised):
     """The default 32 RK4 steps are converged: 16 steps agree to 1e-10 km at 5 days."""
     sc = load_scenario("paper-2-raise")
-    config, values = ctl._horizon_problem(sc, HORIZON_DAYS)
-    g32 = float(ctl._bang_bang(config, 32)(values)[0])
-    g16 = float(ctl._bang_bang(config, 16)(values)[0])
+    config, values = ctl.horizon_problem(sc, HORIZON_DAYS)
+    g32 = float(ctl.bang_bang(config, 32)(values)[0])
+    g16 = float(ctl.bang_bang(config, 16)(values)[0])
     assert g32 == pytest.approx(optimised.gain_bang_bang_km, abs=0.0)
     # Order 4: halving the step divides the error by 16, so |g16 - g32| bounds g32's error.
     assert abs(g16 - g32) < 1e-10  # measured 4e-12 km

@@ -1,9 +1,9 @@
-"""Density history from decay (issue 10 item 3): a density factor in time fitted with eps.
+"""Density history from decay: a density factor in time fitted with eps.
 
 Cost: what these tests spend is one compilation of the laplace model's forward-mode Jacobian
 with an 11-knot factor (and its primal for the data, the curves and the timing residuals);
 every fit here shares it (one static configuration, the same fitted keys, knots and number of
-observations, ``N_OBS = fit.CURVE_POINTS`` so the curves use the same compiled model as the
+observations, ``N_OBS = decay.CURVE_POINTS`` so the curves use the same compiled model as the
 data). The real-data result (Kosmos 482, the correlation with F10.7) is measured by the
 command in the README, not here: it takes a minute or more.
 """
@@ -16,25 +16,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from satdrag_jax import fit as F
-from satdrag_jax.atmosphere import (
+import satdrag_jax as sd
+from satdrag_jax.atmosphere.laws import (
     Exponential,
     FactorHistory,
     Scaled,
-    flux_history,
     natural_spline_slope_matrix,
 )
+from satdrag_jax.atmosphere.space_weather import flux_history
 from satdrag_jax.cli import main
-from satdrag_jax.observations import Observations, write_csv
+from satdrag_jax.estimation import decay, density_history
+from satdrag_jax.estimation.observations import Observations, write_csv
 from satdrag_jax.params import split
 from satdrag_jax.scenario import ScenarioError
 
 START = np.datetime64("2000-01-02T05:10:16", "us")  # the first Kosmos 482 TLE
 SPAN_DAYS = 8000.0  # to 2021-11: every knot's F10.7a observed (the file's forecast starts 2023-05)
-N_OBS = F.CURVE_POINTS
+N_OBS = decay.CURVE_POINTS
 KNOTS = 11  # 2.2 years apart: the 11-year cycle at 5 knots a period
 KEYS = ("vehicle.eps",)
-NOISE = {"e": 2e-5, "hp_km": 0.15}  # TLE noise (fit.DENSITY_SIGMA_FLOOR)
+NOISE = {"e": 2e-5, "hp_km": 0.15}  # TLE noise (density_history.DENSITY_SIGMA_FLOOR)
 BETA = 0.7  # the true factor: (F10.7a / its geometric mean)**BETA at the knots
 
 
@@ -109,10 +110,10 @@ def _true_log_factor():
 @functools.cache
 def _model():
     """The kosmos482 scenario's static configuration, values and compiled laplace model."""
-    sc = F.fit_scenario(Observations.from_dict({"t_days": [0.0, 1.0], "e": [0.283748] * 2,
-                                                "hp_km": [211.576413] * 2}), "kosmos482")
+    sc = decay.fit_scenario(Observations.from_dict({"t_days": [0.0, 1.0], "e": [0.283748] * 2,
+                                                    "hp_km": [211.576413] * 2}), "kosmos482")
     config, values = split(sc)
-    return config, values, F._curve_fn(config, "laplace")
+    return config, values, decay.curve_function(config, "laplace")
 
 
 def synthetic(log_factor, seed):
@@ -123,7 +124,7 @@ def synthetic(log_factor, seed):
     _, values, fn = _model()
     t = np.linspace(0.0, SPAN_DAYS, N_OBS)
     factor = (log_factor, 0.0, 24.0 * SPAN_DAYS / (KNOTS - 1))
-    _, status, e, hp = F._call(fn, values, (), (), 24.0 * t, factor)
+    _, status, e, hp = decay.evaluate_curve(fn, values, (), (), 24.0 * t, factor)
     assert status == 0 and np.all(np.isfinite(e))  # the decay outlasts the observations
     rng = np.random.default_rng(seed)
     z = np.concatenate([np.zeros((2, 1)), rng.standard_normal((2, N_OBS - 1))], axis=1)
@@ -136,7 +137,7 @@ def synthetic(log_factor, seed):
 def _fit(obs, **kw):
     kw = {"params": KEYS, "model": "laplace", "density_history": KNOTS, "sigma": NOISE,
           "epoch_weights": "equal", **kw}
-    return F.fit(obs, "kosmos482", **kw)
+    return sd.fit(obs, "kosmos482", **kw)
 
 
 def test_recovers_a_known_history_that_follows_the_solar_flux():
@@ -162,7 +163,7 @@ def test_recovers_a_known_history_that_follows_the_solar_flux():
     # Over the spans between observations (here ~400 days) the truth itself correlates below 1
     # (it follows F10.7a at the knots; between them the spline is smooth, the flux is not):
     # the fitted history gives the truth's value.
-    truth = F._interval_means(obs, c_true, SPAN_DAYS / (KNOTS - 1))[-1]
+    truth = density_history.interval_means(obs, c_true, SPAN_DAYS / (KNOTS - 1))[-1]
     assert len(dh.intervals) >= 10 and 0.9 < truth < 0.99
     assert dh.correlation_f107_81d_intervals == pytest.approx(truth, abs=0.01)
     assert dh.slope_vs_log_f107_81d == pytest.approx(BETA, abs=0.05)
@@ -173,8 +174,8 @@ def test_recovers_a_known_history_that_follows_the_solar_flux():
     # The prediction continues the factor from the last observation on (held at the last
     # knot's value, as the truth is): the time to re-entry is the truth's.
     _, values, fn = _model()
-    t_end, status, _, _ = F._call(fn, values, (), (), 24.0 * obs.t_days,
-                                  (c_true - 0.3, 0.0, 24.0 * SPAN_DAYS / (KNOTS - 1)))
+    t_end, status, _, _ = decay.evaluate_curve(fn, values, (), (), 24.0 * obs.t_days,
+                                               (c_true - 0.3, 0.0, 24.0 * SPAN_DAYS / (KNOTS - 1)))
     assert status == 0
     # Measured 8.6 days apart against a stderr of 13 (12 years ahead); a factor taken at the
     # wrong time (the first knot's, 1.6 times the last's) would be thousands of days off.
@@ -189,9 +190,9 @@ def test_a_constant_history_is_the_plain_model():
     _, values, fn = _model()
     t = 24.0 * np.linspace(0.0, SPAN_DAYS, N_OBS)
     dt = 24.0 * SPAN_DAYS / (KNOTS - 1)
-    level = F._call(fn, dict(values, **{"vehicle.eps": values["vehicle.eps"] * np.exp(-0.3)}),
-                    (), (), t, (np.zeros(KNOTS), 0.0, dt))
-    const = F._call(fn, values, (), (), t, (np.full(KNOTS, -0.3), 0.0, dt))
+    lower = {"vehicle.eps": values["vehicle.eps"] * np.exp(-0.3)}
+    level = decay.evaluate_curve(fn, dict(values, **lower), (), (), t, (np.zeros(KNOTS), 0.0, dt))
+    const = decay.evaluate_curve(fn, values, (), (), t, (np.full(KNOTS, -0.3), 0.0, dt))
     for a, b in zip(level[2:], const[2:]):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
@@ -202,7 +203,7 @@ def test_a_constant_history_is_the_plain_model():
     assert np.max(np.abs(dh.factor - 1.0)) < 0.1
     pull = (res.params["vehicle.eps"] - values["vehicle.eps"]) / res.stderr["vehicle.eps"]
     assert abs(pull) < 3.5
-    assert dh.smoothing == pytest.approx(F.default_smoothing(KNOTS, SPAN_DAYS))
+    assert dh.smoothing == pytest.approx(density_history.default_smoothing(KNOTS, SPAN_DAYS))
 
 
 def test_a_factor_in_time_is_a_change_of_clock():
@@ -222,9 +223,9 @@ def test_a_factor_in_time_is_a_change_of_clock():
     f = np.exp(np.asarray(jax.jit(jax.vmap(law.log_factor))(jnp.asarray(fine))))
     clock = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(fine))])
     t = np.linspace(0.0, SPAN_DAYS, N_OBS)
-    _, _, e_f, hp_f = F._call(fn, values, (), (), 24.0 * t, (c, 0.0, 24.0 * dt))
-    _, _, e_1, hp_1 = F._call(fn, values, (), (), 24.0 * np.interp(t, fine, clock),
-                              (np.zeros(KNOTS), 0.0, 24.0 * dt))
+    _, _, e_f, hp_f = decay.evaluate_curve(fn, values, (), (), 24.0 * t, (c, 0.0, 24.0 * dt))
+    _, _, e_1, hp_1 = decay.evaluate_curve(fn, values, (), (), 24.0 * np.interp(t, fine, clock),
+                                           (np.zeros(KNOTS), 0.0, 24.0 * dt))
     assert np.all(np.isfinite(e_f)) and np.ptp(np.log(f)) > 0.4  # a real change of pace
     # Measured 6e-11 in e and 5e-9 km in perigee height.
     np.testing.assert_allclose(e_f[:-1], e_1[:-1], rtol=0, atol=1e-9)
@@ -242,23 +243,25 @@ def test_misfit_gradient_in_the_knots_matches_central_differences():
     in tests/test_fit_model.py); tolerance 2e-4 of each component's size."""
     config, _, fn = _model()
     obs = synthetic(_true_log_factor(), seed=3)
-    _, vals = split(F.fit_scenario(obs, "kosmos482"))
+    _, vals = split(decay.fit_scenario(obs, "kosmos482"))
     dt_h = 24.0 * SPAN_DAYS / (KNOTS - 1)
-    basis = F._mean_free_basis(KNOTS)
-    penalty = F._roughness_rows(KNOTS, dt_h / 24.0 / F.DAYS_PER_YEAR, 50.0)
+    basis = density_history.mean_free_basis(KNOTS)
+    penalty = density_history.roughness_rows(KNOTS, dt_h / 24.0 / density_history.DAYS_PER_YEAR,
+                                             50.0)
     we, wh = np.full(N_OBS, 1.0 / NOISE["e"]), np.full(N_OBS, 1.0 / NOISE["hp_km"])
     args = ({k: jnp.asarray(v) for k, v in vals.items()}, jnp.array([vals["vehicle.eps"]]),
             jnp.array([True]), jnp.asarray(24.0 * obs.t_days), jnp.asarray(obs.e),
             jnp.asarray(obs.hp_km), jnp.asarray(we), jnp.asarray(wh), jnp.asarray(basis),
             jnp.asarray(0.0), jnp.asarray(dt_h), jnp.asarray(penalty))
-    residual = F._residual_fn(config, "laplace", KEYS, KNOTS)
-    res = F.least_squares(residual, jnp.full(KNOTS, 0.1), args=args, max_iter=1)
+    residual = decay.residual_function(config, "laplace", KEYS, KNOTS)
+    res = sd.least_squares(residual, jnp.full(KNOTS, 0.1), args=args, max_iter=1)
     x, r, jac = (np.asarray(v) for v in (res.x, res.residual, res.jacobian))
 
     def misfit(z):
         c = basis @ z[1:]
         eps = {"vehicle.eps": vals["vehicle.eps"] * np.exp(z[0])}
-        _, _, e, hp = F._call(fn, dict(vals, **eps), (), (), 24.0 * obs.t_days, (c, 0.0, dt_h))
+        _, _, e, hp = decay.evaluate_curve(fn, dict(vals, **eps), (), (), 24.0 * obs.t_days,
+                                           (c, 0.0, dt_h))
         return np.concatenate([we * (e[:-1] - obs.e), wh * (hp[:-1] - obs.hp_km), penalty @ c])
 
     np.testing.assert_allclose(misfit(x), r, rtol=1e-12, atol=1e-9)  # the same residual
@@ -338,4 +341,4 @@ def test_fit_validates_the_density_history(kw, words):
     obs = Observations.from_dict({"t_days": [0.0, 10.0, 20.0, 30.0], "e": [0.2, 0.199, 0.198, 0.197],
                                   "hp_km": [200.0, 199.9, 199.8, 199.7]})
     with pytest.raises(ScenarioError, match=words):
-        F.fit(obs, params=KEYS, model="laplace", **kw)
+        sd.fit(obs, params=KEYS, model="laplace", **kw)

@@ -1,4 +1,4 @@
-"""Edge cases (issue 9), each a member of a batch through the model's one compiled function
+"""Edge cases, each a member of a batch through the model's one compiled function
 (tests/_hardening.py; shared with test_properties.py, so no compilation of its own).
 
 Already covered elsewhere (not repeated here): e0 = 0 and a decay towards e = 0 in the exact
@@ -121,8 +121,8 @@ def test_circular_and_nearly_circular_starts(model):
 
 
 def test_laplace_tiny_nonzero_eccentricity_runs_or_says_invalid():
-    """For 0 < e0 <= 1e-12 the asymptotic rates blow up; the run says so ('invalid'), where
-    it used to spend its step budget at h -> 0 and end 'step_limit' at t = 0."""
+    """For 0 < e0 <= 1e-12 the asymptotic rates blow up; the run says so ('invalid') rather
+    than spend its step budget at h -> 0 and end 'step_limit' at t = 0."""
     r = group("laplace", "circular")
     for j, m in enumerate(GROUPS["circular"]):
         if m["orbit.e0"] in (1e-15, 1e-12):
@@ -258,8 +258,8 @@ def test_huge_eps_reenters_or_says_invalid(model):
     huge = np.flatnonzero(r["in:vehicle.eps"] >= 10.0)
     contract(model, r, huge)
     assert np.isin(r["status_name"][huge], ("reentered", "invalid")).all(), r["status_name"][huge]
-    # Today every model re-enters (the exact one ended 'invalid' at eps = 1e3 in an earlier
-    # version of its propagator): keep it so.
+    # Stricter than the contract, which allows 'invalid': every model re-enters, the exact
+    # one at eps = 1e3 included.
     assert (r["status_name"][huge] == "reentered").all(), r["status_name"][huge]
 
 
@@ -280,7 +280,8 @@ def test_analytic_stop_at_zero_eccentricity():
 @pytest.mark.parametrize("model", ["analytic"])  # the only family that varies stop.e
 def test_batch_member_with_stop_above_e0(model):
     """The scenario rule stop.e <= e0 holds for a batch member too: such a member is
-    'invalid' (the analytic model gave a negative time with 'stopped'), the others run."""
+    'invalid' (without the rule the analytic model returns a negative time with 'stopped'),
+    the others run."""
     r = run_members(model, [{"orbit.e0": 0.05, "stop.e": 0.1}, {"orbit.e0": 0.05, "stop.e": 0.04}])
     contract(model, r)
     assert r["status_name"][0] == "invalid" and r["status_name"][1] != "invalid"
@@ -308,7 +309,7 @@ EXTREMES = {  # key: values inside the schema's ranges
 # Slow models only: long spans would keep the exact batch running for minutes.
 SLOW_ONLY = {"stop.days": [1e6, 1e300]}
 
-# Where the contract fails today (strict xfails; the reason names the bug).
+# Where the contract fails (strict xfails; the reason names the bug).
 KNOWN: dict[tuple[str, str, float], str] = {}
 
 

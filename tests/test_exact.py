@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 
 import satdrag_jax as sd
-from satdrag_jax import kepler
-from satdrag_jax.atmosphere import Exponential
+from satdrag_jax.atmosphere.laws import Exponential
 from satdrag_jax.constants import MU_KM3_S2
-from satdrag_jax.dynamics import exact
-from satdrag_jax.integrate import rk4_segment
+from satdrag_jax.dynamics import exact, kepler
+from satdrag_jax.integrate.rk4 import rk4_segment
 
 
 @pytest.fixture(scope="module")

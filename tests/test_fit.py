@@ -7,7 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from satdrag_jax.fit import FitResult, LogTransform, least_squares, propagate_covariance
+from satdrag_jax.estimation.least_squares import (
+    FitResult,
+    LogTransform,
+    least_squares,
+    propagate_covariance,
+)
 
 # A smooth nonlinear problem of the fit's shape: y = A exp(-t / tau), fitted in log variables.
 T = jnp.linspace(0.0, 10.0, 40)

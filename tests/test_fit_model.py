@@ -6,14 +6,13 @@ fit tests share one compilation (same static configuration, model and number of 
 they use the "laplace" model, which compiles in about a third of the averaged model's time
 and agrees with it on Kosmos 482 to a small fraction of the uncertainty (checked in the slow
 tier). The tests that compile the averaged or the exact model's derivatives (their lifetime
-gradients, the synthetic recovery from exact-model data, the averaged Kosmos fit) run with
-``SATDRAG_SLOW_TESTS=1``; ``tests/test_batch.py`` checks the exact model's lifetime gradient
-in the default run.
+gradients, the synthetic recovery from exact-model data, the averaged Kosmos fit) are marked
+``slow``: the full suite runs them, ``pytest -m "not slow"`` leaves them out, and
+``tests/test_batch.py`` checks the exact model's lifetime gradient in either.
 """
 
 import functools
 import json
-import os
 from pathlib import Path
 
 import jax
@@ -22,18 +21,14 @@ import numpy as np
 import pytest
 
 import satdrag_jax as sd
-from satdrag_jax import fit as F
 from satdrag_jax.cli import main
 from satdrag_jax.constants import R_E_KM
-from satdrag_jax.observations import Observations, load_observations
+from satdrag_jax.estimation import decay
+from satdrag_jax.estimation.observations import Observations, load_observations
 from satdrag_jax.params import split
 
 KOSMOS = Path(sd.__file__).parent / "data" / "kosmos482_6073.tle"
-slow = pytest.mark.skipif(
-    not os.environ.get("SATDRAG_SLOW_TESTS"),
-    reason="compiles the averaged or exact model's derivatives (minutes on two cores); set "
-    "SATDRAG_SLOW_TESTS=1",
-)
+slow = pytest.mark.slow  # compiles the averaged or exact model's derivatives
 
 # --------------------------------------------------------------------------- item 1: gradients
 #
@@ -55,7 +50,7 @@ X_STOP_PERIGEE = (20.0, 1e-3, 0.0, 150.0)
 #                                                                      is held fixed under
 #                                                                      differentiation; re-stepping
 #                                                                      gave 4.6e-7 at 5x the cost)
-#   averaged  1e-2: 1.9e-4  1e-3: 2.3e-6  1e-4: 4.8e-7  1e-5: 4.8e-7    (before the dense output)
+#   averaged  1e-2: 1.9e-4  1e-3: 2.3e-6  1e-4: 4.8e-7  1e-5: 4.8e-7    (stop by re-stepping)
 #   exact     1e-4: 1.1e-2  1e-5: 1.0e-4  1e-6: 3.5e-6  1e-7: 2.6e-5   (truncation ~ step^2,
 #             then round-off; steps >= 1e-3 straddle a jump of t_stop by a whole revolution)
 # The exact model's e(t) and rp(t) are staircases (they change only in the perigee pulse),
@@ -161,10 +156,10 @@ def kosmos():
 def synthetic(model, seed, noise=NOISE, true=TRUE):
     """Observations at the Kosmos 482 epochs from ``model`` with known H and eps, plus noise."""
     obs = kosmos()
-    sc = F.fit_scenario(obs).replace(**true)
+    sc = decay.fit_scenario(obs).replace(**true)
     config, values = split(sc)
-    fn = F._curve_fn(config, model)
-    _, status, e, hp = F._call(fn, values, (), (), obs.t_days * 24.0)
+    fn = decay.curve_function(config, model)
+    _, status, e, hp = decay.evaluate_curve(fn, values, (), (), obs.t_days * 24.0)
     assert status == 0 and np.all(np.isfinite(e))  # the decay outlasts the observations
     # The fit takes the first observation as the initial orbit, exactly: it gets no noise
     # (a noisy one would offset the whole modelled curve by its error).
@@ -187,8 +182,8 @@ def test_synthetic_recovery_within_the_reported_uncertainty():
     pulls = []
     for seed in (1, 2, 3):
         obs = synthetic("laplace", seed)
-        res = F.fit(obs, model="laplace", sigma=NOISE, epoch_weights="equal",
-                    start={"atmosphere.H_km": 45.0, "vehicle.eps": 0.75e-6})  # 50 % away
+        res = sd.fit(obs, model="laplace", sigma=NOISE, epoch_weights="equal",
+                     start={"atmosphere.H_km": 45.0, "vehicle.eps": 0.75e-6})  # 50 % away
         assert res.converged, res.message
         pull = _pull(res, TRUE)
         pulls.append(list(pull.values()))
@@ -205,7 +200,7 @@ def test_default_weights_recover_and_estimate_the_noise():
     """Default settings (span weights, misfit scales estimated by the fit): still unbiased
     within 3 standard errors, and the estimated scales are the weighted rms misfits."""
     obs = synthetic("laplace", 7)
-    res = F.fit(obs, model="laplace")
+    res = sd.fit(obs, model="laplace")
     assert res.converged, res.message
     assert all(abs(p) < 3.0 for p in _pull(res, TRUE).values()), _pull(res, TRUE)
     for q in ("e", "hp_km"):
@@ -217,16 +212,15 @@ def test_default_weights_recover_and_estimate_the_noise():
 def test_fit_reuses_its_compilation_and_reports_relative_times():
     """A second data set of the same length (and no absolute epochs) reuses the compiled
     solver; without epochs there is no date, but the time to re-entry is given."""
-    from satdrag_jax.fit import _solve
+    from satdrag_jax.estimation.least_squares import solve
 
     obs = synthetic("laplace", 11)
-    F.fit(obs, model="laplace", sigma=NOISE)
-    size = _solve._cache_size()
+    sd.fit(obs, model="laplace", sigma=NOISE)
+    size = solve._cache_size()
     rel = obs._replace(epoch=np.full(obs.epoch.shape, np.datetime64("NaT"), "datetime64[us]"))
-    res = F.fit(rel, model="laplace", sigma=NOISE)
-    assert _solve._cache_size() == size
+    res = sd.fit(rel, model="laplace", sigma=NOISE)
+    assert solve._cache_size() == size
     assert res.predicted_reentry_utc is None and res.reentry_days > 0.0
-    assert res.wall_s < 30.0  # compiled: a few seconds of iterations and curves
 
 
 def _check_kosmos(res):
@@ -251,18 +245,17 @@ def _check_kosmos(res):
 def test_kosmos482_converges_from_a_start_50_percent_away():
     obs = kosmos()
     assert obs.t_days.shape[0] == 230
-    ref = F.fit(obs, model="laplace")
+    ref = sd.fit(obs, model="laplace")
     _check_kosmos(ref)
     start = {"atmosphere.H_km": 1.5 * ref.params["atmosphere.H_km"],
              "vehicle.eps": 0.5 * ref.params["vehicle.eps"]}
-    res = F.fit(obs, model="laplace", start=start)
+    res = sd.fit(obs, model="laplace", start=start)
     _check_kosmos(res)
-    for k in F.DEFAULT_PARAMS:  # the same minimum, to far inside the uncertainty
+    for k in decay.DEFAULT_PARAMS:  # the same minimum, to far inside the uncertainty
         assert abs(res.params[k] - ref.params[k]) < 1e-3 * ref.stderr[k]
-    assert res.wall_s < 30.0  # compiled already by the first fit
     curves = res.curves
     assert curves["t_days"][-1] == pytest.approx(obs.t_days[-1])
-    assert curves["pred_hp_km"][-1] == pytest.approx(F.REENTRY_ALTITUDE_KM, abs=1e-6)
+    assert curves["pred_hp_km"][-1] == pytest.approx(decay.REENTRY_ALTITUDE_KM, abs=1e-6)
     assert np.all(np.isfinite(curves["pred_hp_km"])) and curves["pred_hp_km"].size > 100
     assert np.all(np.diff(curves["pred_hp_km"]) < 0.0)  # drag only lowers the perigee
     assert curves["fit_e"][0] == pytest.approx(obs.e[0], abs=1e-12)  # starts on the first
@@ -273,16 +266,16 @@ def test_kosmos482_averaged_model_agrees_with_laplace():
     """The averaged model (valid at every e; laplace leaves its domain below e ~ 0.1) gives
     the same fit to a small fraction of the uncertainty, and the same date within a day."""
     obs = kosmos()
-    lap = F.fit(obs, model="laplace")
-    avg = F.fit(obs, model="averaged")
+    lap = sd.fit(obs, model="laplace")
+    avg = sd.fit(obs, model="averaged")
     _check_kosmos(avg)
-    for k in F.DEFAULT_PARAMS:
+    for k in decay.DEFAULT_PARAMS:
         assert abs(avg.params[k] - lap.params[k]) < 0.2 * lap.stderr[k]
     assert abs(avg.reentry_days - lap.reentry_days) < 1.0
 
 
 def test_recovery_from_exact_model_data_with_the_averaged_model():
-    """Issue 6: data from the exact model (paper-1's decay, e 0.4 -> 0.085 in 530
+    """Data from the exact model (paper-1's decay, e 0.4 -> 0.085 in 530
     revolutions, sampled at 230 epochs, seeded noise) fitted with the averaged model: the
     known H and eps are recovered within the reported uncertainty and within 1 %.
 
@@ -302,8 +295,8 @@ def test_recovery_from_exact_model_data_with_the_averaged_model():
     e = np.interp(t, h["t_hours"][ok], h["e"][ok]) + noise["e"] * z[0]
     hp = np.interp(t, h["t_hours"][ok], h["hp_km"][ok]) + noise["hp_km"] * z[1]
     obs = Observations.from_dict({"t_days": t / 24.0, "e": e, "hp_km": hp, "source": "exact"})
-    res = F.fit(obs, sc, model="averaged", sigma=noise, epoch_weights="equal",
-                start={"atmosphere.H_km": 30.0, "vehicle.eps": 0.5e-3})
+    res = sd.fit(obs, sc, model="averaged", sigma=noise, epoch_weights="equal",
+                 start={"atmosphere.H_km": 30.0, "vehicle.eps": 0.5e-3})
     assert res.converged, res.message
     true = {"atmosphere.H_km": 20.0, "vehicle.eps": 1e-3}
     for k, v in true.items():
@@ -320,7 +313,7 @@ def test_cli_fit_json_and_plot(tmp_path, capsys):
     d = json.loads(out[-1])
     for key in ("params", "stderr", "rms", "iterations", "wall_s", "predicted_reentry_utc"):
         assert key in d
-    assert set(d["params"]) == set(F.DEFAULT_PARAMS) == set(d["stderr"])
+    assert set(d["params"]) == set(decay.DEFAULT_PARAMS) == set(d["stderr"])
     assert set(d["rms"]) == {"e", "hp_km"}
     assert np.datetime64(d["predicted_reentry_utc"]) > np.datetime64("2025-01-02")
     assert png.stat().st_size > 10_000

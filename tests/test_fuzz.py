@@ -1,9 +1,9 @@
-"""Fuzzed input (issue 9): scenario files, ``--set`` values, observation files, command lines.
+"""Fuzzed input: scenario files, ``--set`` values, observation files, command lines.
 
 The contract: every input gives either a result or exit status 2 with one line on stderr
 (``satdrag: error: ...``); never a traceback, a hang or a NaN without a status. The fuzzed
 cases stay on the validation path: the command line runs in this process with the heavy
-entry points (``models.run``, ``study.sweep``, ``fit.fit``, ...) replaced by a stub that
+entry points (``runner.run``, ``studies.sweep``, ``estimation.fit``, ...) replaced by a stub that
 raises :class:`Reached` (the input passed validation: "a result"), so nothing compiles; a
 handful of real runs at the end check the output of the path the stubs replace. For `fit`,
 `attitude` and `figure` the fixture ``deep`` stubs only the numerics, so that their own checks
@@ -24,8 +24,12 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import satdrag_jax as sd
-from satdrag_jax import attitude, cli, fit, models, plots, study
-from satdrag_jax.observations import ObservationError, Observations, load_observations
+from satdrag_jax import cli, studies
+from satdrag_jax.estimation import decay
+from satdrag_jax.estimation.observations import ObservationError, Observations, load_observations
+from satdrag_jax.params import split
+from satdrag_jax.plotting import paper
+from satdrag_jax.propagators import attitude
 from satdrag_jax.scenario import SCHEMA, ScenarioError
 
 FUZZ = settings(max_examples=150, derandomize=True, database=None, deadline=None,
@@ -43,10 +47,10 @@ def _reached(*args, **kwargs):
 @pytest.fixture
 def stubbed(monkeypatch, tmp_path):
     """The command line with its computations stubbed, run from an empty folder."""
-    for mod, name in ((models, "run"), (study, "sweep"), (study, "monte_carlo"),
-                      (fit, "fit"), (attitude, "run_attitude"), (plots, "paper_figure")):
+    for mod, name in ((cli, "run"), (studies, "sweep"), (studies, "monte_carlo"),
+                      (cli, "fit"), (cli, "run_attitude"), (cli, "paper_figure")):
         monkeypatch.setattr(mod, name, _reached)
-    monkeypatch.setattr(cli, "_host_devices", lambda: None)  # leaves XLA_FLAGS alone
+    monkeypatch.setattr(cli, "host_devices", lambda: None)  # leaves XLA_FLAGS alone
     monkeypatch.chdir(tmp_path)
     return tmp_path
 
@@ -155,7 +159,7 @@ def test_fuzzed_scenario_files(text, stubbed, capsys):
             if field.check is not None:
                 assert field.check(v) is None
         assert sd.load_scenario(sc).values == sc.values
-        models.split(sc)  # what every run does next: no error left for later
+        split(sc)  # what every run does next: no error left for later
     for argv in (["show", str(path)], ["run", str(path), "--model", "analytic"]):
         rc, _, err = _cli(argv, capsys)
         _assert_contract(rc, err, argv)
@@ -194,7 +198,7 @@ def test_fuzzed_set_values(pairs, command, stubbed, capsys):
     rc, _, err = _cli(argv, capsys)
     _assert_contract(rc, err, argv)
     if rc == "reached":  # then the same values load as overrides
-        sets = cli._parse_sets([a for a in argv[3::2]])
+        sets = cli.parse_sets([a for a in argv[3::2]])
         sd.load_scenario("paper-1", **sets)
 
 
@@ -323,9 +327,9 @@ def test_fuzzed_observations_through_the_command_line(text, kind, stubbed, capsy
 
 
 def test_fuzz_findings_are_refused_with_one_line(tmp_path):
-    """Inputs the fuzzing above found to give a traceback or a multi-line message, each now
-    refused with one line (TOML integers beyond float64, > 4300 digits, a line break in a key
-    or name; a NUL in a TLE; sizes or times that overflow to infinity)."""
+    """Fixed inputs from the fuzzing above, where a traceback or a multi-line message is the
+    easy failure, each refused with one line (TOML integers beyond float64, > 4300 digits, a
+    line break in a key or name; a NUL in a TLE; sizes or times that overflow to infinity)."""
     cases = {
         "e0 = 0.4": "e0 = 1" + "0" * 400,
         "steps_per_rev = 64": "steps_per_rev = 1" + "0" * 5000,
@@ -420,11 +424,11 @@ def test_analytic_without_drag_says_so(capsys):
 # (the [attitude] section's rules, kappa from b and eps), and the figure, drawn from a small
 # stand-in for the models' histories and written to --out.
 
-#: A stand-in for plots.figure_histories (the three section 2 cases, both models).
+#: A stand-in for paper.figure_histories (the three section 2 cases, both models).
 FAKE_HISTORIES = {(name, model): {"e": np.array([0.4, 0.3, 0.2]),
                                   "t_hours": np.array([0.0, 100.0, 300.0]),
                                   "hp_km": np.array([200.0, 190.0, 170.0])}
-                  for name, _, _ in plots.FIGURE_CASES for model in ("exact", "averaged")}
+                  for name, _, _ in paper.FIGURE_CASES for model in ("exact", "averaged")}
 #: The most revolutions an attitude run may be set up for here (see
 #: test_attitude_tiny_kappa_is_refused_in_one_line): kappa = 1e-4 in attitude-resonance-1.
 MAX_ATTITUDE_REVOLUTIONS = 10**5
@@ -432,13 +436,13 @@ MAX_ATTITUDE_REVOLUTIONS = 10**5
 
 @pytest.fixture
 def deep(monkeypatch, tmp_path):
-    """The command line with only the numerics stubbed (fit.least_squares and
-    attitude.integrate_exact raise Reached; plots.figure_histories returns FAKE_HISTORIES),
+    """The command line with only the numerics stubbed (decay.least_squares and
+    attitude.integrate_exact raise Reached; paper.figure_histories returns FAKE_HISTORIES),
     run from a folder holding a directory named d.png and a broken bad.toml."""
-    monkeypatch.setattr(fit, "least_squares", _reached)
+    monkeypatch.setattr(decay, "least_squares", _reached)
     monkeypatch.setattr(attitude, "integrate_exact", _reached)
-    monkeypatch.setattr(plots, "figure_histories", lambda *a, **k: FAKE_HISTORIES)
-    monkeypatch.setattr(cli, "_host_devices", lambda: None)
+    monkeypatch.setattr(paper, "figure_histories", lambda *a, **k: FAKE_HISTORIES)
+    monkeypatch.setattr(cli, "host_devices", lambda: None)
     monkeypatch.chdir(tmp_path)
     (tmp_path / "d.png").mkdir()
     (tmp_path / "bad.toml").write_text("[orbit\ne0 = \n")
@@ -569,7 +573,7 @@ def _attitude_known_bug(scenario, sets):
     kappa so small that the set-up divides by kappa^2 = 0, or the run covers more than
     MAX_ATTITUDE_REVOLUTIONS revolutions)."""
     try:
-        st_ = attitude.setup(scenario, **cli._parse_sets(sets))
+        st_ = attitude.setup(scenario, **cli.parse_sets(sets))
     except ZeroDivisionError:
         return True
     except (ScenarioError, SystemExit):
@@ -600,7 +604,7 @@ def test_attitude_command_past_validation(deep, capsys, scenario, pairs, plot, j
     _assert_contract(rc, err, argv)
     assert rc != 0 and not (deep / "p.png").exists()
     if rc == "reached":
-        st_ = attitude.setup(scenario, **cli._parse_sets(sets))
+        st_ = attitude.setup(scenario, **cli.parse_sets(sets))
         for name, v in vars(st_).items():
             if isinstance(v, float):
                 assert math.isfinite(v), (name, v)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from satdrag_jax.integrate import _dopri5_stages, dopri5_dense, dopri5_step, solve_adaptive
+from satdrag_jax.integrate.dopri import dopri5_dense, dopri5_stages, dopri5_step, solve_adaptive
 
 
 def _rotation(x, y, args):  # y'' = -y: y = (cos x, -sin x)
@@ -17,7 +17,7 @@ def test_dense_output_ends_on_the_step_and_is_fourth_order():
     errs = []
     hs = [0.4, 0.2, 0.1, 0.05]
     for h in hs:
-        ks = _dopri5_stages(_rotation, 0.0, y0, h, None)
+        ks = dopri5_stages(_rotation, 0.0, y0, h, None)
         y_new, _, _ = dopri5_step(_rotation, 0.0, y0, h, None)
         np.testing.assert_allclose(dopri5_dense(y0, h, ks, h), y_new, rtol=0, atol=1e-15)
         np.testing.assert_allclose(dopri5_dense(y0, h, ks, 0.0), y0, rtol=0, atol=0)
@@ -56,7 +56,7 @@ def test_event_location_converges_with_the_tolerance():
 
 # -- Gauss collocation -----------------------------------------------------------------------
 
-from satdrag_jax.integrate import collocation_crossed, collocation_solve
+from satdrag_jax.integrate.collocation import collocation_crossed, collocation_solve
 
 
 def test_collocation_is_spectral():

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from satdrag_jax.atmosphere import Exponential
+from satdrag_jax.atmosphere.laws import Exponential
 from satdrag_jax.dynamics import exact, laplace
 from satdrag_jax.dynamics.exact import DELTA, INC, NODE, TAU, Forces, K, P, Q
 from satdrag_jax.params import Params

@@ -1,4 +1,4 @@
-"""Long runs (issue 9): a sweep killed (SIGKILL, no chance to clean up) at random moments and
+"""Long runs: a sweep killed (SIGKILL, no chance to clean up) at random moments and
 resumed again and again writes the same file as an uninterrupted run, and no kill ever
 leaves a half-written file.
 
@@ -21,7 +21,8 @@ import time
 
 import numpy as np
 
-from satdrag_jax import models, study
+import satdrag_jax as sd
+from satdrag_jax.results import RESULT_FIELDS
 
 GRID_ARGS = ["--grid", "atmosphere.H_km=12:28:20", "--grid", "orbit.e0=0.3:0.4:8"]
 GRID = {"atmosphere.H_km": np.linspace(12, 28, 20), "orbit.e0": np.linspace(0.3, 0.4, 8)}
@@ -43,13 +44,13 @@ def _chunks_whole(side):
         assert name == "manifest.json" or name.startswith("chunk-") or ".tmp-" in name, name
         if name.startswith("chunk-"):
             with np.load(side / name) as z:
-                assert all(z[f].shape == (1,) for f in models.RESULT_FIELDS), name
+                assert all(z[f].shape == (1,) for f in RESULT_FIELDS), name
     return sum(n.startswith("chunk-") for n in names)
 
 
 def test_sweep_killed_at_random_moments_and_resumed_gives_the_same_file(tmp_path):
     ref = tmp_path / "ref.csv"
-    study.sweep("paper-1", GRID, model="analytic", out=ref, chunk_size=1, progress=False)
+    sd.sweep("paper-1", GRID, model="analytic", out=ref, chunk_size=1, progress=False)
     want = ref.read_bytes()
     out = tmp_path / "run.csv"
     side = tmp_path / "run.csv.chunks"
@@ -80,8 +81,8 @@ def test_sweep_killed_at_random_moments_and_resumed_gives_the_same_file(tmp_path
     assert kills >= 2  # the runs were long enough to be killed mid-way
     # The last resume in this process (each killed run after the first was a resume too).
     calls = []
-    study.sweep("paper-1", GRID, model="analytic", out=out, chunk_size=1, resume=True,
-                progress=lambda done, total: calls.append(done))
+    sd.sweep("paper-1", GRID, model="analytic", out=out, chunk_size=1, resume=True,
+             progress=lambda done, total: calls.append(done))
     assert len(calls) < N or saved == 0  # it ran only what was missing
     assert out.read_bytes() == want
     # Nothing left behind: the chunk folder and every temporary file are gone.
@@ -92,7 +93,7 @@ def test_a_kill_during_the_final_write_leaves_nothing_behind(tmp_path):
     """What a kill in the final write or in the cleanup leaves (a temporary file beside the
     output; a chunk folder part-deleted, its manifest last) is cleared by the resume."""
     grid = {"atmosphere.H_km": [18.0, 20.0, 22.0], "orbit.e0": [0.4]}
-    ref = study.sweep("paper-1", grid, model="analytic", chunk_size=1, progress=False)
+    ref = sd.sweep("paper-1", grid, model="analytic", chunk_size=1, progress=False)
     out = tmp_path / "run.csv"
     side = tmp_path / "run.csv.chunks"
 
@@ -101,13 +102,13 @@ def test_a_kill_during_the_final_write_leaves_nothing_behind(tmp_path):
             raise KeyboardInterrupt
 
     try:
-        study.sweep("paper-1", grid, model="analytic", out=out, chunk_size=1, progress=stop)
+        sd.sweep("paper-1", grid, model="analytic", out=out, chunk_size=1, progress=stop)
     except KeyboardInterrupt:
         pass
     (tmp_path / ".run.csv.tmp-abc123.csv").write_text("atmosphere.H_km,orbit.e0,sta")
     (side / "chunk-00000000.npz").unlink()  # the cleanup deleted a chunk, then was killed
-    df = study.sweep("paper-1", grid, model="analytic", out=out, chunk_size=1, resume=True,
-                     progress=False)
+    df = sd.sweep("paper-1", grid, model="analytic", out=out, chunk_size=1, resume=True,
+                  progress=False)
     assert df.equals(ref)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv"]
 
@@ -117,11 +118,11 @@ def test_study_report_warns_outside_validity(tmp_path, monkeypatch, capsys):
     warns (their lifetimes are in the statistics: laplace or analytic at small lambda p)."""
     from satdrag_jax import cli
 
-    monkeypatch.setattr(cli, "_host_devices", lambda: None)  # leaves XLA_FLAGS alone
-    df = study.sweep("paper-1", {"atmosphere.H_km": [20.0, 200.0], "orbit.e0": [0.4]},
-                     model="analytic", chunk_size=1, progress=False)
+    monkeypatch.setattr(cli, "host_devices", lambda: None)  # leaves XLA_FLAGS alone
+    df = sd.sweep("paper-1", {"atmosphere.H_km": [20.0, 200.0], "orbit.e0": [0.4]},
+                  model="analytic", chunk_size=1, progress=False)
     assert list(df["in_validity"]) == [True, False]
-    assert study.summary(df)["n_outside_validity"] == 1
+    assert sd.summary(df)["n_outside_validity"] == 1
     rc = cli.main(["sweep", "paper-1", "--grid", "atmosphere.H_km=20:200:2", "--grid",
                    "orbit.e0=0.4:0.4:1", "--model", "analytic", "--chunk", "1", "--out",
                    str(tmp_path / "s.csv"), "--json"])

@@ -6,7 +6,7 @@ Tolerances:
   the O(eps) error of the first approximation itself;
 - averaged vs exact: the first approximation is within O(eps) of the exact solution over
   tau ~ 1/eps (section 1); with eps = 1e-3 the paper-1 run agrees to 2e-4 in duration;
-  the issue's bounds (0.1 %, 0.05 km) are what the tests check;
+  the tests check bounds of 0.1 % and 0.05 km;
 - the paper's figures: as printed, with the paper's own rounding.
 """
 
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from satdrag_jax import models
-from satdrag_jax.atmosphere import Exponential
+import satdrag_jax as sd
+from satdrag_jax.atmosphere.laws import Exponential
 from satdrag_jax.dynamics import averaged, exact
 from satdrag_jax.scenario import ScenarioError, load_scenario
 
@@ -73,7 +73,7 @@ def test_averaged_rates_are_the_numerical_average(e, H, lift):
 
 @pytest.fixture(scope="module")
 def paper1():
-    return {m: models.run("paper-1", model=m) for m in ("exact", "averaged", "laplace", "analytic")}
+    return {m: sd.run("paper-1", model=m) for m in ("exact", "averaged", "laplace", "analytic")}
 
 
 def test_averaged_follows_exact_on_paper_1(paper1):
@@ -102,9 +102,9 @@ def test_laplace_on_paper_1(paper1):
 
 @pytest.mark.parametrize("model", ["averaged", "laplace"])
 def test_section_2_statements(model):
-    ballistic = models.run("paper-2-ballistic", model=model)
-    lower = models.run("paper-2-lower", model=model)
-    raise_ = models.run("paper-2-raise", model=model)
+    ballistic = sd.run("paper-2-ballistic", model=model)
+    lower = sd.run("paper-2-lower", model=model)
+    raise_ = sd.run("paper-2-raise", model=model)
     assert abs(ballistic.t_hours / 24.0 - 52.3) < 0.15
     assert lower.status_name == "stopped" and lower.t_hours / 24.0 < 21.0
     assert abs(lower.hp_km - 80.0) < 1e-6  # stopped on the perigee-altitude event
@@ -115,28 +115,28 @@ def test_section_2_statements(model):
 def test_laplace_flags_runs_outside_its_validity():
     sc = load_scenario("paper-1", **{"orbit.e0": 0.05, "orbit.rp0_km": 6530.0, "stop.e": 0.02,
                                       "atmosphere.H_km": 60.0})
-    r = models.run(sc, model="laplace")
+    r = sd.run(sc, model="laplace")
     assert r.status_name == "stopped" and r.lambda_p_min < 20.0 and not r.in_validity
 
 
 def test_slow_orbit_reaches_the_revolution_limit():
     # Perigee 2200 km above r1: drag ~exp(-36); the run must end on the step limit, not blow up.
     sc = load_scenario("paper-1", **{"orbit.e0": 0.05, "stop.e": 0.02, "atmosphere.H_km": 60.0})
-    r = models.run(sc, model="averaged")
+    r = sd.run(sc, model="averaged")
     assert r.status_name == "step_limit" and abs(r.revolutions - 200000.0) < 1e-6
     assert abs(r.e - 0.05) < 1e-9
-    assert models.run("paper-1", model="averaged").in_validity
+    assert sd.run("paper-1", model="averaged").in_validity
 
 
 def test_analytic_refuses_what_it_does_not_cover():
     with pytest.raises(ScenarioError, match="stop.perigee_altitude_km is not covered"):
-        models.run("paper-2-lower", model="analytic")
+        sd.run("paper-2-lower", model="analytic")
     with pytest.raises(ScenarioError, match="stop.days is not covered"):
-        models.run(load_scenario("paper-1", **{"stop.days": 3.0}), model="analytic")
+        sd.run(load_scenario("paper-1", **{"stop.days": 3.0}), model="analytic")
 
 
 def test_analytic_first_order_is_eliasberg(paper1):
-    first = models.run(load_scenario("paper-1", **{"solver.analytic_order": 1}), model="analytic")
+    first = sd.run(load_scenario("paper-1", **{"solver.analytic_order": 1}), model="analytic")
     # El'iasberg's first-order forms differ from (1.23), (1.26) at O(h): a few 0.1 %.
     assert 0.0 < abs(first.t_hours / paper1["analytic"].t_hours - 1.0) < 1e-2
 
@@ -144,13 +144,13 @@ def test_analytic_first_order_is_eliasberg(paper1):
 def test_averaged_solver_tolerance_converged(paper1):
     # The default tolerance (1e-7) is chosen so that the solver's error stays ~1e-3 of the
     # first approximation's own error (1.6e-4 in duration on paper-1): measured 7e-8.
-    tight = models.run(load_scenario("paper-1", **{"solver.averaged_rtol": 1e-11}), model="averaged")
+    tight = sd.run(load_scenario("paper-1", **{"solver.averaged_rtol": 1e-11}), model="averaged")
     assert abs(tight.t_hours / paper1["averaged"].t_hours - 1.0) < 1e-6
     assert abs(tight.drp_km - paper1["averaged"].drp_km) < 1e-4
 
 
 def test_averaged_history_and_samples(paper1):
-    r = models.run("paper-1", model="averaged", history=50)
+    r = sd.run("paper-1", model="averaged", history=50)
     h = r.history
     assert h["t_hours"][0] == 0.0 and np.all(np.diff(h["t_hours"]) > 0)
     assert np.all(np.diff(h["e"]) < 0)  # drag only lowers e
@@ -159,10 +159,10 @@ def test_averaged_history_and_samples(paper1):
 
 def test_averaged_batch_equals_looped():
     H = np.array([15.0, 20.0, 25.0, -1.0])
-    batch = models.run_batch("paper-1", {"atmosphere.H_km": H}, model="averaged")
+    batch = sd.run_batch("paper-1", {"atmosphere.H_km": H}, model="averaged")
     assert list(batch.status_name) == ["stopped"] * 3 + ["invalid"]
     for j, h in enumerate(H[:3]):
-        one = models.run(load_scenario("paper-1", **{"atmosphere.H_km": h}), model="averaged")
+        one = sd.run(load_scenario("paper-1", **{"atmosphere.H_km": h}), model="averaged")
         assert abs(batch.t_hours[j] - one.t_hours) < 1e-9 * one.t_hours
 
 
@@ -186,21 +186,21 @@ def test_averaged_circular_orbit_and_lateral_force(tmp_path):
     path = tmp_path / "circular.toml"
     path.write_text(CIRCULAR)
     sc = load_scenario(str(path))
-    r = models.run(sc, model="averaged")
-    ex = models.run(sc, model="exact")
+    r = sd.run(sc, model="averaged")
+    ex = sd.run(sc, model="exact")
     assert r.status_name == "stopped" and r.e < 1e-12 and r.drp_km < 0.0
     # Compare the focal parameter: the exact osculating e oscillates at O(eps) about 0, which
     # moves the osculating perigee radius by p e ~ 0.015 km here.
     p0 = 6578.137
     assert abs((r.p_km - p0) / (ex.p_km - p0) - 1.0) < 2e-3
-    lat = models.run("paper-3-lateral", model="averaged")
-    lat_ex = models.run("paper-3-lateral", model="exact")
+    lat = sd.run("paper-3-lateral", model="averaged")
+    lat_ex = sd.run("paper-3-lateral", model="exact")
     assert abs(lat.i_deg - lat_ex.i_deg) < 0.01
 
 
 def test_unknown_model_is_refused():
     with pytest.raises(ScenarioError, match="must be one of"):
-        models.run("paper-1", model="bogus")
+        sd.run("paper-1", model="bogus")
 
 
 def test_cli_compare_json(capsys):
@@ -228,7 +228,7 @@ def test_cli_compare_says_what_analytic_does_not_cover(capsys):
 
 
 def test_paper_figure_is_drawn(tmp_path):
-    from satdrag_jax.plots import figure_histories, paper_figure
+    from satdrag_jax.plotting.paper import figure_histories, paper_figure
 
     hist = figure_histories(models_to_run=("averaged",))
     ends = paper_figure("paper-fig1", str(tmp_path / "f1.png"), hist)

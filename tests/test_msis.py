@@ -8,14 +8,9 @@ import numpy as np
 import pytest
 
 import satdrag_jax as sd
-from satdrag_jax import atmosphere as atm_mod
 from satdrag_jax import params
-from satdrag_jax.atmosphere import (
-    TabulatedLogSpline,
-    log_spline_table,
-    msis_global_mean,
-    msis_table,
-)
+from satdrag_jax.atmosphere.laws import TabulatedLogSpline, log_spline_table
+from satdrag_jax.atmosphere.msis import msis_global_mean, msis_table
 from satdrag_jax.constants import R_E_KM
 from satdrag_jax.scenario import ScenarioError
 
@@ -190,7 +185,7 @@ def test_activity_is_static_and_pymsis_is_optional(monkeypatch):
     config, values = params.split(sc)  # no pymsis needed to load or split
     with pytest.raises(ScenarioError, match=r"pymsis.*pip install 'satdrag_jax\[msis\]'"):
         params.build(values, config)
-    assert atm_mod.msis_table.cache_info().currsize > 0
+    assert msis_table.cache_info().currsize > 0
 
 
 # --- every model on it ---------------------------------------------------------------------

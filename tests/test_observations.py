@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from satdrag_jax.constants import R_E_KM
-from satdrag_jax.observations import (
+from satdrag_jax.estimation.observations import (
     ObservationError,
     Observations,
     load_observations,

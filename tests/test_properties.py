@@ -1,4 +1,4 @@
-"""Property tests of the physics over random valid scenarios, for every model (issue 9).
+"""Property tests of the physics over random valid scenarios, for every model.
 
 Hypothesis draws the *values* of 32 scenarios at a time (11 of them fixed, below); each batch
 goes through the one compiled batched function of the model (``tests/_hardening.py``), so
@@ -371,12 +371,12 @@ member_switched = st.fixed_dictionaries({
 })
 
 #: Members every batch of a variant holds: no force; the switched lift alone (twice); the
-#: lateral force alone; drag to re-entry with c1 = 0, twice (the Newton steps that put the
-#: pass's ends on the perigee once diverged as e fell: NaN, "invalid", at e0 = 0.02, and at
-#: e0 = 0.05 an orbit that gained 5 % in a); drag and lift; a start just after perigee inside
-#: a wide drag arc (e0 0.9, theta0 89.5 deg: the propagator once went back to that perigee
-#: with one RK4 step and raised a by 4e-8 with no lift at all); then decays under the law at
-#: six eccentricities.
+#: lateral force alone; drag to re-entry with c1 = 0, twice (they hold the Newton steps that
+#: put the pass's ends on the perigee as e falls: diverging, they give NaN, "invalid", at
+#: e0 = 0.02, and at e0 = 0.05 an orbit that gains 5 % in a); drag and lift; a start just
+#: after perigee inside a wide drag arc (e0 0.9, theta0 89.5 deg: a propagator that goes back
+#: to that perigee with one RK4 step raises a by 4e-8 with no lift at all); then decays under
+#: the law at six eccentricities.
 FIXED_SWITCHED = [
     {"vehicle.eps": 0.0, "orbit.e0": 0.3, "vehicle.c1": 1.0, "stop.days": 2.0},
     {"vehicle.cx": 0.0, "vehicle.c1": 1.5, "vehicle.cn": 0.7, "vehicle.eps": 1e-3,
@@ -402,8 +402,8 @@ FIXED_SWITCHED = [
 ]
 
 #: For the exact model only: a circular start under the law, whose switch then lags the
-#: turning line of apsides by degrees (the Newton steps that put the pass's ends on the perigee
-#: and apogee once carried the state past the time stop: 2 minutes late; contract only); a
+#: turning line of apsides by degrees (Newton steps that put the pass's ends on the perigee and
+#: apogee can carry the state past the time stop, 2 minutes late; contract only); a
 #: re-entry under drag and lift, e falling to 0. Not for the averaged model: there (2.1) holds
 #: e at 0 by chattering about it once it gets there, and the run ends at the solver's step
 #: limit (4096 steps, which the whole batch then waits for).
@@ -493,9 +493,10 @@ def test_variant_batch_members_are_independent(variant, data):
 
 
 def test_adaptive_time_stop_inside_a_drag_arc_is_exact():
-    """A time stop that falls inside a drag arc, adaptive solver, law (2.9) (found by random
-    members of the variant; c1 = 0 fails alike, so the lift is not the cause). The same
-    segment with the time stop function alone as the event ends exactly on it."""
+    """A time stop that falls inside a drag arc, adaptive solver, law (2.9) (a member from the
+    variant's random draws; with c1 = 0 it behaves alike, so the case is the time stop's, not
+    the lift's). The same segment with the time stop function alone as the event ends exactly
+    on it."""
     model, static = VARIANTS["adaptive-lower"]
     m = {"orbit.e0": 0.2094362124428124, "orbit.hp0_km": 465.28661355130964,
          "orbit.sigma0_deg": 195.87831944633874, "orbit.theta0_deg": 237.08875061073923,

@@ -19,13 +19,17 @@ import pandas as pd
 import pytest
 
 import satdrag_jax as sd
-from satdrag_jax import models, study
+from satdrag_jax import runner, studies
 from satdrag_jax.cli import main
+from satdrag_jax.params import split
+from satdrag_jax.results import RESULT_FIELDS
+from satdrag_jax.studies import study as study_module
+from satdrag_jax.studies.devices import sharded
 
 HERE = Path(__file__).parent
 MODEL = "analytic"
 GRID = {"atmosphere.H_km": [14.0, 17.0, 20.0, 23.0, 26.0], "orbit__e0": [0.35, 0.4]}
-FLOAT_FIELDS = [f for f in models.RESULT_FIELDS if f not in ("status", "in_validity")]
+FLOAT_FIELDS = [f for f in RESULT_FIELDS if f not in ("status", "in_validity")]
 
 
 def _env(**extra):
@@ -56,14 +60,14 @@ def _assert_same_results(a, b, ulps=8):
 
 
 def test_parse_grid_and_dist():
-    key, vals = study.parse_grid("atmosphere.H_km=15:25:11")
+    key, vals = studies.parse_grid("atmosphere.H_km=15:25:11")
     assert key == "atmosphere.H_km"
     np.testing.assert_array_equal(vals, np.linspace(15.0, 25.0, 11))
-    assert study.parse_grid("orbit.e0=0.3:0.3:1")[1].tolist() == [0.3]
-    assert study.parse_dist("atmosphere.H_km=normal(20, 2)") == ("atmosphere.H_km",
-                                                                 study.Dist("normal", 20.0, 2.0))
-    assert study.parse_dist("vehicle.cx=uniform(0.9,1.1)")[1] == study.Dist("uniform", 0.9, 1.1)
-    assert study.parse_dist("vehicle.eps=lognormal(-7,0.3)")[1].kind == "lognormal"
+    assert studies.parse_grid("orbit.e0=0.3:0.3:1")[1].tolist() == [0.3]
+    assert studies.parse_dist("atmosphere.H_km=normal(20, 2)") == (
+        "atmosphere.H_km", studies.Dist("normal", 20.0, 2.0))
+    assert studies.parse_dist("vehicle.cx=uniform(0.9,1.1)")[1] == studies.Dist("uniform", 0.9, 1.1)
+    assert studies.parse_dist("vehicle.eps=lognormal(-7,0.3)")[1].kind == "lognormal"
 
 
 @pytest.mark.parametrize("text, words", [
@@ -78,7 +82,7 @@ def test_parse_grid_and_dist():
 ])
 def test_bad_grid_is_one_clear_line(text, words):
     with pytest.raises(sd.ScenarioError) as err:
-        study.parse_grid(text)
+        studies.parse_grid(text)
     msg = str(err.value)
     assert "\n" not in msg and msg.startswith(f"--grid {text!r}")
     for w in words:
@@ -95,7 +99,7 @@ def test_bad_grid_is_one_clear_line(text, words):
 ])
 def test_bad_dist_is_one_clear_line(text, words):
     with pytest.raises(sd.ScenarioError) as err:
-        study.parse_dist(text)
+        studies.parse_dist(text)
     msg = str(err.value)
     assert "\n" not in msg and msg.startswith(f"--dist {text!r}")
     for w in words:
@@ -106,8 +110,8 @@ def test_bad_dist_is_one_clear_line(text, words):
 
 
 def test_sweep_columns_rows_order_and_batched_equals_looped():
-    df = study.sweep("paper-1", GRID, model=MODEL, chunk_size=3, progress=False)  # 4 chunks
-    assert list(df.columns) == ["atmosphere.H_km", "orbit__e0", *models.RESULT_FIELDS]
+    df = sd.sweep("paper-1", GRID, model=MODEL, chunk_size=3, progress=False)  # 4 chunks
+    assert list(df.columns) == ["atmosphere.H_km", "orbit__e0", *RESULT_FIELDS]
     assert len(df) == 10
     # Full factorial, the first key slowest (C order).
     assert df["atmosphere.H_km"].tolist() == [h for h in GRID["atmosphere.H_km"] for _ in range(2)]
@@ -125,30 +129,30 @@ def test_sweep_columns_rows_order_and_batched_equals_looped():
             np.testing.assert_allclose(df.loc[row, f], getattr(one, f), rtol=1e-12, atol=atol,
                                        err_msg=f)
     # New values, same shape: no recompilation.
-    config, _ = models.split(models._restructure(sd.load_scenario("paper-1"),
-                                                 ("atmosphere.H_km", "orbit.e0")))
+    config, _ = split(runner.restructure(sd.load_scenario("paper-1"),
+                                         ("atmosphere.H_km", "orbit.e0")))
     keys = ("atmosphere.H_km", "orbit.e0")
-    _, fn = study._sharded(config, MODEL, keys, tuple(__import__("jax").local_devices()))
+    _, fn = sharded(config, MODEL, keys, tuple(__import__("jax").local_devices()))
     before = fn._cache_size()
-    study.sweep("paper-1", {k: np.asarray(v) * 1.01 for k, v in GRID.items()}, model=MODEL,
-                chunk_size=3, progress=False)
+    sd.sweep("paper-1", {k: np.asarray(v) * 1.01 for k, v in GRID.items()}, model=MODEL,
+             chunk_size=3, progress=False)
     # Other tests in the session may have compiled this function for other chunk shapes.
     assert before >= 1 and fn._cache_size() == before
 
 
 def test_bad_members_are_invalid_and_spoil_nothing():
     grid = {"atmosphere.H_km": [20.0, 0.0, -3.0, 25.0, 30.0], "orbit.e0": [0.4, 0.05]}
-    df = study.sweep("paper-1", grid, model=MODEL, chunk_size=3, progress=False)
+    df = sd.sweep("paper-1", grid, model=MODEL, chunk_size=3, progress=False)
     bad = (df["atmosphere.H_km"] <= 0.0) | (df["orbit.e0"] < 0.084685)  # H <= 0; stop.e > e0
     assert (df.loc[bad, "status"] == "invalid").all() and bad.sum() == 7
     assert (df.loc[~bad, "status"] == "stopped").all()
     assert df.loc[bad, FLOAT_FIELDS].isna().all().all() and not df.loc[bad, "in_validity"].any()
-    good = study.sweep("paper-1", {"atmosphere.H_km": [20.0, 25.0, 30.0], "orbit.e0": [0.4]},
-                       model=MODEL, chunk_size=3, progress=False)
+    good = sd.sweep("paper-1", {"atmosphere.H_km": [20.0, 25.0, 30.0], "orbit.e0": [0.4]},
+                    model=MODEL, chunk_size=3, progress=False)
     np.testing.assert_allclose(df.loc[~bad, "t_hours"], good["t_hours"], rtol=1e-15)
     # A distribution wide enough to draw negative scale heights.
-    mc = study.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,12)"}, n=200, seed=7,
-                           model=MODEL, chunk_size=64, progress=False)
+    mc = sd.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,12)"}, n=200, seed=7,
+                        model=MODEL, chunk_size=64, progress=False)
     neg = mc["atmosphere.H_km"] <= 0.0
     assert 0 < neg.sum() < 200
     assert (mc.loc[neg, "status"] == "invalid").all()
@@ -158,12 +162,12 @@ def test_bad_members_are_invalid_and_spoil_nothing():
 
 def test_monte_carlo_draws_are_seeded_and_independent_of_chunking():
     dists = {"atmosphere.H_km": "normal(20,2)", "vehicle.cx": "uniform(0.9,1.1)"}
-    a = study.monte_carlo("paper-1", dists, n=200, seed=3, model=MODEL, chunk_size=64,
-                          progress=False)
-    b = study.monte_carlo("paper-1", {"vehicle.cx": study.Dist("uniform", 0.9, 1.1)}, n=250,
-                          seed=3, model=MODEL, chunk_size=100, progress=False)
-    c = study.monte_carlo("paper-1", dists, n=200, seed=4, model=MODEL, chunk_size=64,
-                          progress=False)
+    a = sd.monte_carlo("paper-1", dists, n=200, seed=3, model=MODEL, chunk_size=64,
+                       progress=False)
+    b = sd.monte_carlo("paper-1", {"vehicle.cx": studies.Dist("uniform", 0.9, 1.1)}, n=250,
+                       seed=3, model=MODEL, chunk_size=100, progress=False)
+    c = sd.monte_carlo("paper-1", dists, n=200, seed=4, model=MODEL, chunk_size=64,
+                       progress=False)
     # Member i of vehicle.cx depends on (seed, key, i) only: not on chunks, n or other keys.
     np.testing.assert_array_equal(a["vehicle.cx"], b["vehicle.cx"][:200])
     assert not np.any(a["atmosphere.H_km"].to_numpy() == c["atmosphere.H_km"].to_numpy())
@@ -174,7 +178,7 @@ def test_monte_carlo_draws_are_seeded_and_independent_of_chunking():
     assert abs(h.std(ddof=1) - 2.0) < 4 * 2.0 / np.sqrt(400)
     cx = a["vehicle.cx"].to_numpy()
     assert cx.min() >= 0.9 and cx.max() < 1.1
-    lg = study.draw(study.Dist("lognormal", 0.0, 0.5), "vehicle.eps", 0, np.arange(4000))
+    lg = studies.draw(studies.Dist("lognormal", 0.0, 0.5), "vehicle.eps", 0, np.arange(4000))
     assert abs(np.log(lg).std() - 0.5) < 4 * 0.5 / np.sqrt(8000)
 
 
@@ -196,27 +200,27 @@ def _stop_after(chunks, size):
 @pytest.mark.parametrize("ext", [".csv", ".parquet", ".nc"])
 def test_interrupt_and_resume_gives_the_identical_file(tmp_path, ext):
     ref = tmp_path / f"ref{ext}"
-    df_ref = study.sweep("paper-1", GRID, model=MODEL, out=ref, chunk_size=3, progress=False)
+    df_ref = sd.sweep("paper-1", GRID, model=MODEL, out=ref, chunk_size=3, progress=False)
     assert not (tmp_path / f"ref{ext}.chunks").exists()  # the sidecar goes once done
-    pd.testing.assert_frame_equal(study.read_table(ref), df_ref, check_exact=True)
+    pd.testing.assert_frame_equal(sd.read_table(ref), df_ref, check_exact=True)
 
     out = tmp_path / f"run{ext}"
     with pytest.raises(Stop):
-        study.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3,
-                    progress=_stop_after(2, 3))
+        sd.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3,
+                 progress=_stop_after(2, 3))
     assert not out.exists()  # no partial final file
     side = tmp_path / f"run{ext}.chunks"
     assert sorted(p.name for p in side.iterdir()) == ["chunk-00000000.npz", "chunk-00000001.npz",
                                                       "manifest.json"]
     with pytest.raises(sd.ScenarioError, match="interrupted run.*resume"):
-        study.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, progress=False)
+        sd.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, progress=False)
     calls = []
-    df = study.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, resume=True,
-                     progress=lambda done, total: calls.append((done, total)))
+    df = sd.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, resume=True,
+                  progress=lambda done, total: calls.append((done, total)))
     assert calls == [(9, 10), (10, 10)]  # only the two missing chunks ran
     pd.testing.assert_frame_equal(df, df_ref, check_exact=True)
     if ext == ".nc":  # HDF5 stamps object headers; the content is what must match
-        pd.testing.assert_frame_equal(study.read_table(out), study.read_table(ref),
+        pd.testing.assert_frame_equal(sd.read_table(out), sd.read_table(ref),
                                       check_exact=True)
     else:
         assert out.read_bytes() == ref.read_bytes()
@@ -230,20 +234,20 @@ def test_exact_members_run_sorted_by_predicted_lifetime_and_resume(tmp_path, mon
     results equal those of a run in member order. A short horizon keeps it cheap."""
     sc = sd.load_scenario("paper-1", **{"stop.e": 0.395})
     grid = {"atmosphere.H_km": [26.0, 14.0, 20.0, 30.0, 17.0]}
-    t_pred = study.sweep(sc, grid, model="analytic", progress=False)["t_hours"].to_numpy()
+    t_pred = sd.sweep(sc, grid, model="analytic", progress=False)["t_hours"].to_numpy()
     expected = np.argsort(t_pred)
     assert not np.array_equal(expected, np.arange(5))  # the order is not the trivial one
     out = tmp_path / "exact.csv"
     with pytest.raises(Stop):
-        study.sweep(sc, grid, model="exact", out=out, chunk_size=2, progress=_stop_after(1, 2))
+        sd.sweep(sc, grid, model="exact", out=out, chunk_size=2, progress=_stop_after(1, 2))
     with np.load(tmp_path / "exact.csv.chunks" / "chunk-00000000.npz") as z:
         assert z["member"].tolist() == expected[:2].tolist()  # the two shortest-lived first
         first = z["t_hours"].copy()
-    df = study.sweep(sc, grid, model="exact", out=out, chunk_size=2, resume=True, progress=False)
+    df = sd.sweep(sc, grid, model="exact", out=out, chunk_size=2, resume=True, progress=False)
     assert df["atmosphere.H_km"].tolist() == grid["atmosphere.H_km"]
     np.testing.assert_array_equal(df["t_hours"].to_numpy()[expected[:2]], first)
-    monkeypatch.setattr(study, "_BALANCED_MODELS", ())
-    plain = study.sweep(sc, grid, model="exact", chunk_size=2, progress=False)
+    monkeypatch.setattr(study_module, "BALANCED_MODELS", ())
+    plain = sd.sweep(sc, grid, model="exact", chunk_size=2, progress=False)
     _assert_same_results(df, plain)
     assert (df["status"] == "stopped").all()
     # The prediction orders the cost: revolutions grow with the predicted lifetime.
@@ -254,8 +258,8 @@ def test_resume_with_changed_inputs_is_refused(tmp_path):
     out = tmp_path / "mc.csv"
     dists = {"atmosphere.H_km": "normal(20,2)"}
     with pytest.raises(Stop):
-        study.monte_carlo("paper-1", dists, n=200, seed=1, model=MODEL, out=out, chunk_size=64,
-                          progress=_stop_after(1, 64))
+        sd.monte_carlo("paper-1", dists, n=200, seed=1, model=MODEL, out=out, chunk_size=64,
+                       progress=_stop_after(1, 64))
     for kwargs, what in [
         ({"seed": 2}, "members"),
         ({"n": 201}, "members"),
@@ -268,12 +272,12 @@ def test_resume_with_changed_inputs_is_refused(tmp_path):
                 "out": out, "chunk_size": 64, "resume": True, "progress": False}
         args.update(kwargs)
         with pytest.raises(sd.ScenarioError) as err:
-            study.monte_carlo(**args)
+            sd.monte_carlo(**args)
         msg = str(err.value)
         assert "\n" not in msg and "inputs differ" in msg and what in msg, msg
     # The saved chunk survived the refusals; the right inputs resume.
-    df = study.monte_carlo("paper-1", dists, n=200, seed=1, model=MODEL, out=out, chunk_size=64,
-                           resume=True, progress=False)
+    df = sd.monte_carlo("paper-1", dists, n=200, seed=1, model=MODEL, out=out, chunk_size=64,
+                        resume=True, progress=False)
     assert len(df) == 200 and out.exists()
 
 
@@ -288,13 +292,13 @@ def test_final_write_is_atomic(tmp_path, monkeypatch):
 
     monkeypatch.setattr(pd.DataFrame, "to_csv", dies_halfway)
     with pytest.raises(KeyboardInterrupt):
-        study.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, progress=False)
+        sd.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, progress=False)
     assert out.read_text() == "an earlier result\n"  # untouched: never a partial file
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv", "sweep.csv.chunks"]
     monkeypatch.setattr(pd.DataFrame, "to_csv", real)
     calls = []
-    df = study.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, resume=True,
-                     progress=lambda d, t: calls.append(d))
+    df = sd.sweep("paper-1", GRID, model=MODEL, out=out, chunk_size=3, resume=True,
+                  progress=lambda d, t: calls.append(d))
     assert calls == []  # every chunk was saved: nothing to recompute
     pd.testing.assert_frame_equal(pd.read_csv(out), df, check_exact=True)
 
@@ -345,11 +349,11 @@ def test_cli_montecarlo_json_plot_and_file(tmp_path):
     assert proc.returncode == 0, proc.stderr
     rep = json.loads(proc.stdout.strip().splitlines()[-1])
     assert rep["n"] == 200 and rep["n_ok"] == 200 and rep["wall_s"] > 0
-    df = study.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,2)",
-                                       "vehicle.cx": "uniform(0.9,1.1)"}, n=200, seed=5,
-                           model=MODEL, chunk_size=64, progress=False)
+    df = sd.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,2)",
+                                    "vehicle.cx": "uniform(0.9,1.1)"}, n=200, seed=5,
+                        model=MODEL, chunk_size=64, progress=False)
     pd.testing.assert_frame_equal(pd.read_parquet(out), df, check_exact=True)
-    want = study.summary(df)
+    want = sd.summary(df)
     for col in ("t_hours", "drp_km"):
         assert set(rep[col]) == {"mean", "std", "p5", "p50", "p95"}
         for k, v in rep[col].items():
@@ -383,13 +387,13 @@ def test_cli_sweep_killed_and_resumed_writes_the_same_file(tmp_path, sig):
     assert 10 <= saved < 200
     calls = []
     keys = {"atmosphere.H_km": np.linspace(12, 28, 20), "orbit.e0": np.linspace(0.3, 0.4, 10)}
-    df = study.sweep("paper-1", keys, model=MODEL, out=out, chunk_size=1, resume=True,
-                     progress=lambda d, t: calls.append(d))
+    df = sd.sweep("paper-1", keys, model=MODEL, out=out, chunk_size=1, resume=True,
+                  progress=lambda d, t: calls.append(d))
     assert calls[0] == saved + 1  # resumed after the saved chunks
     # What an uninterrupted run writes: the same members, in memory, through the same writer.
-    ref = study.sweep("paper-1", keys, model=MODEL, chunk_size=1, progress=False)
+    ref = sd.sweep("paper-1", keys, model=MODEL, chunk_size=1, progress=False)
     pd.testing.assert_frame_equal(df, ref, check_exact=True)
-    study.write_table(ref, tmp_path / "ref.csv")
+    studies.write_table(ref, tmp_path / "ref.csv")
     assert out.read_bytes() == (tmp_path / "ref.csv").read_bytes()
 
 
@@ -400,18 +404,21 @@ import sys, jax
 import numpy as np
 jax.config.update("jax_enable_x64", True)
 from jax.sharding import NamedSharding, PartitionSpec as P
-from satdrag_jax import study
+import satdrag_jax as sd
+from satdrag_jax import runner
+from satdrag_jax.studies.devices import sharded
 grid = {"atmosphere.H_km": list(np.linspace(12, 28, 7)), "orbit.e0": [0.35, 0.4]}
 kw = dict(model="analytic", chunk_size=5, progress=False)
-study.sweep("paper-1", grid, **kw).to_parquet(sys.argv[1] + "/sweep-sharded.parquet")
-mc = study.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,2)"}, n=37, seed=2, **kw)
+sd.sweep("paper-1", grid, **kw).to_parquet(sys.argv[1] + "/sweep-sharded.parquet")
+mc = sd.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,2)"}, n=37, seed=2, **kw)
 mc.to_parquet(sys.argv[1] + "/mc-sharded.parquet")
 # Where the members of one chunk ran: half on each device.
 keys = ("atmosphere.H_km", "orbit.e0")
-sc, config, fixed, base = study._prepare(study.load_scenario("paper-1"), keys, "analytic")
-mesh, fn = study._sharded(config, "analytic", keys, tuple(jax.local_devices()))
-x = {k: jax.device_put(np.full(8, v), NamedSharding(mesh, P("member"))) for k, v in base.items()}
-out = fn(fixed, x)
+prepared = runner.prepare(sd.load_scenario("paper-1"), keys, "analytic")
+mesh, fn = sharded(prepared.config, "analytic", keys, tuple(jax.local_devices()))
+x = {k: jax.device_put(np.full(8, v), NamedSharding(mesh, P("member")))
+     for k, v in prepared.base.items()}
+out = fn(prepared.fixed, x)
 shards = sorted((s.device.id, s.data.shape[0]) for s in out.t_hours.addressable_shards)
 print(len(jax.local_devices()), mc.attrs["n_devices"], shards)
 """
@@ -426,11 +433,11 @@ def test_sharded_over_devices_equals_one_device(tmp_path, n_devices):
     shards = [(i, 8 // n_devices) for i in range(n_devices)]
     assert proc.stdout.strip().splitlines()[-1] == f"{n_devices} {n_devices} {shards}"
     grid = {"atmosphere.H_km": list(np.linspace(12, 28, 7)), "orbit.e0": [0.35, 0.4]}
-    one = study.sweep("paper-1", grid, model=MODEL, chunk_size=5, progress=False)
+    one = sd.sweep("paper-1", grid, model=MODEL, chunk_size=5, progress=False)
     assert one.attrs["n_devices"] == 1
     _assert_same_results(pd.read_parquet(tmp_path / "sweep-sharded.parquet"), one)
-    mc = study.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,2)"}, n=37, seed=2,
-                           model=MODEL, chunk_size=5, progress=False)
+    mc = sd.monte_carlo("paper-1", {"atmosphere.H_km": "normal(20,2)"}, n=37, seed=2,
+                        model=MODEL, chunk_size=5, progress=False)
     _assert_same_results(pd.read_parquet(tmp_path / "mc-sharded.parquet"), mc)
 
 
@@ -464,10 +471,10 @@ def test_two_process_distributed_run_equals_one_process(tmp_path):
     assert [p.returncode for p in procs] == [0, 0], "\n".join(e[-3000:] for e in errs)
 
     ref = tmp_path / "ref.csv"
-    sweep = study.sweep("paper-1", spec["grid"], model=MODEL, out=ref, chunk_size=3,
+    sweep = sd.sweep("paper-1", spec["grid"], model=MODEL, out=ref, chunk_size=3,
+                     progress=False)
+    mc = sd.monte_carlo("paper-1", spec["dists"], n=23, seed=11, model=MODEL, chunk_size=3,
                         progress=False)
-    mc = study.monte_carlo("paper-1", spec["dists"], n=23, seed=11, model=MODEL, chunk_size=3,
-                           progress=False)
     # Process 0 wrote the file: byte for byte the single-process one. Each process computed
     # its share of the chunks on its own device (same chunk shape: bitwise equal).
     assert (tmp_path / "sweep.csv").read_bytes() == ref.read_bytes()

@@ -4,7 +4,7 @@ The satellite rotates in the orbit plane; ``phi`` is the angle of its axis of ae
 symmetry from the fixed direction that ``sigma`` is measured from (rad). Everything is
 nondimensional as in section 1 (lengths in ``r1``, time ``tau``, density in ``rho1``).
 
-**Exact coupled system.** The orbit equations (1.5)-(1.8) of :mod:`.exact` (``Cy = 0``, no
+**Exact coupled system.** The orbit equations (1.5)-(1.8) of [`exact`][satdrag_jax.dynamics.exact] (``Cy = 0``, no
 lateral force) with the drag coefficient of the angle of attack, together with (4.4)::
 
     sin(alpha) = [cos(sigma - phi + theta) + e cos(sigma - phi)] / V            (4.2)
@@ -14,7 +14,7 @@ lateral force) with the drag coefficient of the angle of attack, together with (
 
 with ``V^2 = 1 + 2 e cos(theta) + e^2``. Only ``sin(alpha)`` enters (the moment and
 ``cos 2 alpha``), so the branch of the arcsine in (4.2) never matters. In the non-singular
-state of :mod:`.exact`, ``e cos(sigma - phi) = k cos(phi) + q sin(phi)`` and
+state of [`exact`][satdrag_jax.dynamics.exact], ``e cos(sigma - phi) = k cos(phi) + q sin(phi)`` and
 ``sigma + theta = L``, so (4.2) is free of ``1/e`` as well. The moment strength is
 ``kappa^2 = eps b`` (4.1); the code carries ``kappa`` and ``eps`` (``1/b = eps / kappa^2``,
 zero when ``eps = 0``: the limit ``eps ~ kappa^3`` of (4.14)).
@@ -26,7 +26,7 @@ mean motion; ``n, s`` coprime): ``q = (n omega / s - Omega) / kappa``,
 ``d omega/dtau = 3 omega eps rho Cx V^3 / ((1 - e^2) sqrt(p))``: this is (4.7)'s
 ``3 kappa rho Cx Omega V^3 / (b (1 - e^2) sqrt(p))`` with ``Omega = n omega / s``. (4.7) is
 read with the density ``rho`` where the OCR prints ``p`` (``kappa rho f / p``,
-``3 kappa rho Cx Omega``; SEED-NOTES.md).
+``3 kappa rho Cx Omega``: the moment and the energy loss are proportional to the density).
 
 **Averaged system (4.8).** Averaging over ``M`` in ``[0, 2 pi s)`` with the slow variables
 and the orbit frozen, and writing ``u = exp(i(x - n M / s))``, ``a = exp(i theta) + e``:
@@ -51,7 +51,7 @@ leading terms ``Z0 = Z2 = rho_p (1 + e)^2 (1 - e^2)^(3/2) / sqrt(2 pi lambda p)`
 ``cos(2 alpha) = -cos(2x)`` and the perigee drag coefficient is ``Cx0 + C1 cos(2x)``. The paper
 prints ``Cx0 - C1 cos(2 sigma - 2 gamma)`` throughout (4.8), (4.9), (4.11)-(4.13); that is
 what the law ``Cx0 + C1 cos(2 alpha)`` would give. The project keeps the law
-``Cx0 - C1 cos(2 alpha)`` (issue 4) and carries the sign that follows from it: ``+C1``. The
+``Cx0 - C1 cos(2 alpha)`` (the drag least edge-on) and carries the sign that follows from it: ``+C1``. The
 numerical average of the exact right-hand side checks it (tests/test_attitude.py).
 
 **Second-order form (4.9), (4.10).** With ``x = sigma - gamma``::
@@ -78,11 +78,10 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .. import kepler
-from . import exact
+from . import exact, kepler
 from .exact import Forces, K, P, Q
 
-# Indices of the attitude variables, appended to the orbit state of :mod:`.exact`.
+# Indices of the attitude variables, appended to the orbit state of [`exact`][satdrag_jax.dynamics.exact].
 Z, PHI = exact.N_STATE, exact.N_STATE + 1
 N_STATE = exact.N_STATE + 2
 
@@ -101,7 +100,7 @@ class AttitudeParams(NamedTuple):
         cx0, c1: drag law ``Cx = Cx0 - C1 cos(2 alpha)``.
         omega_ref: the constant ``Omega`` of (4.3), rad per unit ``tau``.
         eps: ``rho1 r1 S / (2 m)``, eq. (1.4).
-        atmosphere: a density law from :mod:`satdrag_jax.atmosphere`.
+        atmosphere: a density law from [`satdrag_jax.atmosphere`][satdrag_jax.atmosphere].
     """
 
     kappa: jnp.ndarray
@@ -126,7 +125,7 @@ def sin_attack(L, y):
 
     Args:
         L: in-plane longitude ``sigma + theta``, rad.
-        y: coupled state (orbit state of :mod:`.exact`, then ``z``, ``phi``).
+        y: coupled state (orbit state of [`exact`][satdrag_jax.dynamics.exact], then ``z``, ``phi``).
 
     Returns:
         ``(sin_alpha, V)``.
@@ -150,7 +149,7 @@ def rates_tau(L, y, prm: AttitudeParams):
     Args:
         L: in-plane longitude, rad.
         y: coupled state, ``N_STATE`` components (orbit state, ``z``, ``phi`` in rad).
-        prm: :class:`AttitudeParams`.
+        prm: [`AttitudeParams`][satdrag_jax.dynamics.attitude.AttitudeParams].
 
     Returns:
         ``dy/dtau`` (the ``tau`` component is 1).
@@ -194,7 +193,7 @@ def resonance_coefficients(p, e, atmosphere, n: int, s: int, method: str = "quad
     Args:
         p: focal parameter of the frozen orbit, units of ``r1``.
         e: its eccentricity (``method="laplace"`` needs ``e > 0``).
-        atmosphere: density law (``"laplace"`` needs :class:`~satdrag_jax.atmosphere.Exponential`).
+        atmosphere: density law (``"laplace"`` needs [`Exponential`][satdrag_jax.atmosphere.laws.Exponential]).
         n, s: the resonance, coprime positive integers (static).
         method: ``"quadrature"``: the exact averages ``Z0, Z1, Z2`` (module docstring) by the
             trapezoidal rule in ``theta``, spectrally accurate for this periodic integrand;
@@ -203,7 +202,7 @@ def resonance_coefficients(p, e, atmosphere, n: int, s: int, method: str = "quad
         nodes: quadrature nodes over one revolution (static).
 
     Returns:
-        A :class:`Resonance`: ``omega`` in rad per unit ``tau``; ``a0``, ``a1``, ``a2`` per
+        A [`Resonance`][satdrag_jax.dynamics.attitude.Resonance]: ``omega`` in rad per unit ``tau``; ``a0``, ``a1``, ``a2`` per
         unit ``tau`` (densities over ``rho1``, lengths over ``r1``).
 
     Raises:
@@ -243,8 +242,8 @@ class AveragedArgs(NamedTuple):
     """Parameters of the averaged system (4.8).
 
     Attributes:
-        res: :class:`Resonance` coefficients.
-        kappa, f, cx0, c1: as in :class:`AttitudeParams`.
+        res: [`Resonance`][satdrag_jax.dynamics.attitude.Resonance] coefficients.
+        kappa, f, cx0, c1: as in [`AttitudeParams`][satdrag_jax.dynamics.attitude.AttitudeParams].
         inv_b: ``1 / b = eps / kappa^2`` (zero in the limit ``eps ~ kappa^3``).
         sigma: line of apsides of the frozen orbit, rad.
         n, s: the resonance (floats here; they only scale ``dM``).
@@ -268,7 +267,7 @@ def averaged_rates(tau, w, args: AveragedArgs):
         tau: time (unused: the system is autonomous).
         w: averaged state ``(z, q, gamma, dM)``; ``gamma`` in rad, ``dM = M - M0 - s Omega
             tau / n`` the mean-anomaly perturbation of (4.11), rad.
-        args: :class:`AveragedArgs`.
+        args: [`AveragedArgs`][satdrag_jax.dynamics.attitude.AveragedArgs].
 
     Returns:
         ``dw/dtau``. For ``s = 2`` the ``z`` rate is zero (the factor ``[1 - (-1)^s]/2`` of
@@ -302,7 +301,7 @@ def simplified_rates(tau, w, args: AveragedArgs):
     Args:
         tau: time (unused).
         w: ``(gamma, dgamma/dtau)``, rad and rad per ``tau``.
-        args: :class:`AveragedArgs` (``inv_b`` and ``cx0``, ``c1`` are not used).
+        args: [`AveragedArgs`][satdrag_jax.dynamics.attitude.AveragedArgs] (``inv_b`` and ``cx0``, ``c1`` are not used).
 
     Returns:
         ``dw/dtau``. With the Laplace coefficients ``a1 = omega rho_p (1 + e) / sqrt(2 pi
@@ -351,7 +350,7 @@ def mean_anomaly_perturbation(tau, gamma, args: AveragedArgs, q0=0.0):
     Args:
         tau: increasing sample times from 0, shape ``(N,)``.
         gamma: ``gamma(tau)`` at those times, rad.
-        args: :class:`AveragedArgs`.
+        args: [`AveragedArgs`][satdrag_jax.dynamics.attitude.AveragedArgs].
         q0: ``q`` at ``tau = 0``.
 
     Returns:
@@ -387,7 +386,7 @@ def stationary_regimes(cx0: float, c1: float, c2: float) -> list[dict]:
 
     Args:
         cx0: ``Cx0``, nondimensional (any sign is accepted; the paper has ``Cx0 > C1 > 0``).
-        c1: ``C1``, or ``C1'`` of :func:`phase_coefficients` for the refined coefficients
+        c1: ``C1``, or ``C1'`` of [`phase_coefficients`][satdrag_jax.dynamics.attitude.phase_coefficients] for the refined coefficients
             (nondimensional).
         c2: ``C2 = b f (1 - e) / (3 Omega sqrt(p))`` of (4.12), nondimensional (``Omega`` per
             unit ``tau``, ``p`` in units of ``r1``).

@@ -55,7 +55,7 @@ def arc_half_width(y, atmosphere, cutoff):
 
     Args:
         y: state vector (lengths in units of ``r1``).
-        atmosphere: the density law (:mod:`satdrag_jax.atmosphere`), taken at ``y[TAU]``.
+        atmosphere: the density law ([`satdrag_jax.atmosphere`][satdrag_jax.atmosphere]), taken at ``y[TAU]``.
         cutoff: the arc ends where density < ``exp(-cutoff)`` x the perigee density
             (nondimensional, ``solver.cutoff``).
     """
@@ -81,7 +81,7 @@ def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, la
         forces_before: coefficients on the half-revolution before perigee (``pi < theta <
             2 pi``); for the control (2.1) ``Cy = +C1`` there.
         forces_after: coefficients after perigee (``0 < theta < pi``). Both are
-            :class:`~satdrag_jax.dynamics.exact.Forces` ``(eps, cx, cy, cn)``, nondimensional.
+            [`Forces`][satdrag_jax.dynamics.exact.Forces] ``(eps, cx, cy, cn)``, nondimensional.
         atmosphere: the density law (density over ``rho1`` of the radius over ``r1``, at
             time ``y[TAU]``).
         cutoff: the drag arc ends where density < ``exp(-cutoff)`` x the perigee density.
@@ -104,7 +104,7 @@ def rates(y, forces_before: Forces, forces_after: Forces, atmosphere, cutoff, la
     # The arc's end is held constant under differentiation: the integrand there is below
     # exp(-cutoff) of its peak, so d<f>/d(theta_c) = f(theta_c) is under round-off (to the
     # rule's accuracy). It spares the tangents of every node's angle and weight: a forward-mode
-    # Jacobian in two parameters cost 3.5 evaluations of the rates, now 2.7.
+    # Jacobian in two parameters costs 2.7 evaluations of the rates instead of 3.5.
     theta_c = jax.lax.stop_gradient(arc_half_width(y, atmosphere, cutoff))
     theta = theta_c * jnp.asarray(x)
     cos_th, sin_th = jnp.cos(theta), jnp.sin(theta)

@@ -17,7 +17,7 @@ eqs. (1.6)-(1.7) combine into rates of ``k`` and ``q`` free of ``1/e``:
               + Cy/w ( 2k + cos L + (k^2 - q^2) cos L + 2kq sin L)]
 
 with ``w = 1 + e cos(theta)``, ``V = sqrt(1 + 2 e cos(theta) + e^2)``. The lateral force
-(3.1) (read with ``eps rho Cn``, SEED-NOTES.md) turns the plane; its argument of latitude is
+(3.1) (read with ``eps rho Cn`` where the OCR prints ``e p Cn``, like the drag and lift terms) turns the plane; its argument of latitude is
 ``u = theta + omega = L + delta``, and ``d(delta)/dtau = -cos(i) d(node)/dtau``.
 """
 
@@ -67,7 +67,7 @@ def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
         L: in-plane longitude ``sigma + theta``, rad.
         y: state vector (see module docstring).
         forces: coefficients on this arc.
-        atmosphere: a density law from :mod:`satdrag_jax.atmosphere`, taken at the state's
+        atmosphere: a density law from [`satdrag_jax.atmosphere`][satdrag_jax.atmosphere], taken at the state's
             time ``y[TAU]`` (``atmosphere.at``).
         lateral: static; ``False`` skips eq. (3.1) (its rates are zero when ``cn = 0``).
 
@@ -78,7 +78,7 @@ def rates_tau(L, y, forces: Forces, atmosphere, lateral: bool = True):
 
 
 def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = True):
-    """:func:`rates_tau` from ``cos(L)`` and ``sin(L)`` (callers that have them save the trig).
+    """[`rates_tau`][satdrag_jax.dynamics.exact.rates_tau] from ``cos(L)`` and ``sin(L)`` (callers that have them save the trig).
 
     ``y`` may also be a sequence of the 7 components: a component that is a Python number
     (the averaged rates pass ``q = 0``) is a constant, with no tangent under differentiation.
@@ -132,7 +132,7 @@ def rates_longitude(L, y, args, lateral: bool = True):
         L: in-plane longitude, rad.
         y: state vector.
         args: ``(forces, atmosphere)``.
-        lateral: static; see :func:`rates_tau`.
+        lateral: static; see [`rates_tau`][satdrag_jax.dynamics.exact.rates_tau].
     """
     forces, atmosphere = args
     cos_l, sin_l = jnp.cos(L), jnp.sin(L)

@@ -11,8 +11,8 @@ Laplace's method expands them in powers of ``1 / (lambda p)``. With the common f
 
     A = eps rho_2 (1 - e^2)^(3/2) / sqrt(2 pi lambda),   Lp = lambda p,
 
-the formulas implemented are (``eps`` and ``rho_2`` read where the OCR prints ``e`` and ``p``,
-SEED-NOTES.md; every coefficient below was re-derived by expanding the integrands to
+the formulas implemented are (``eps`` and ``rho_2`` read where the OCR prints ``e`` and ``p``:
+the prefactor must carry the density level and the density, as (1.5)-(1.8) do; every coefficient below was re-derived by expanding the integrands to
 ``O(Lp^-2)`` and is checked against a numerical average of the exact equations in
 ``tests/test_laplace.py``):
 
@@ -63,7 +63,7 @@ The first omitted terms, in the brackets ``(1 + ... / (8 Lp) + b / Lp^2)``, are
 ``b = 15 (3e^4 + 40e^3 + 10e^2 - 8e + 3) / 128`` for (1.19): the constant-lift rates are good
 to relative ``Lp^-2``, as the paper's ``O(eps rho_2 lambda^-5/2)`` says.
 
-The rates are returned for the non-singular state of :mod:`satdrag_jax.dynamics.exact`:
+The rates are returned for the non-singular state of [`satdrag_jax.dynamics.exact`][satdrag_jax.dynamics.exact]:
 ``dk = de cos(sigma) - sin(sigma) (e dsigma)``, ``dq = de sin(sigma) + cos(sigma) (e dsigma)``,
 where ``e dsigma`` is formed without dividing by ``e``.
 
@@ -80,8 +80,8 @@ relative error of the rates (dp, de, dsigma, dr_pi, di, dnode) passes 1e-2 at:
   It rises to 69 for ``C1 = 3 Cx``, and for small ``C1 / Cx`` near the balance (2.5), where
   ``dr_pi/dtau`` passes through zero, the relative error of ``dr_pi`` has no fixed bound.
 
-Hence :data:`VALID_LAMBDA_P_BY_CONTROL` (20 for constant lift, 60 for the switched laws) and
-the single conservative :data:`VALID_LAMBDA_P` = 60 that covers every law.
+Hence [`VALID_LAMBDA_P_BY_CONTROL`][satdrag_jax.dynamics.laplace.VALID_LAMBDA_P_BY_CONTROL] (20 for constant lift, 60 for the switched laws) and
+the single conservative [`VALID_LAMBDA_P`][satdrag_jax.dynamics.laplace.VALID_LAMBDA_P] = 60 that covers every law.
 """
 
 from __future__ import annotations
@@ -90,14 +90,14 @@ import jax.numpy as jnp
 
 from . import exact
 from .exact import DELTA, INC, K, P, Q
+from .lift import CONTROLS
 
-CONTROLS = ("none", "perigee-raise", "perigee-lower")
-
-#: Smallest ``lambda p`` at which each lift law's rates are good to 1e-2 relative (measured,
-#: see the module docstring and ``tests/test_laplace.py``).
 VALID_LAMBDA_P_BY_CONTROL = {"none": 20.0, "perigee-raise": 60.0, "perigee-lower": 60.0}
-#: The same for every lift law at once (the switched laws (2.2)-(2.3) set it).
+"""Smallest ``lambda p`` at which each lift law's rates are good to 1e-2 relative (measured,
+see the module docstring and ``tests/test_laplace.py``).
+"""
 VALID_LAMBDA_P = max(VALID_LAMBDA_P_BY_CONTROL.values())
+"""The same for every lift law at once (the switched laws (2.2)-(2.3) set it)."""
 
 _SQRT_2PI = (2.0 * jnp.pi) ** 0.5
 
@@ -111,14 +111,14 @@ def lambda_p(y, prm):
     """The large parameter ``lambda p = e p / h`` of the expansions, eqs. (1.13), (1.15).
 
     Args:
-        y: state vector (see :mod:`satdrag_jax.dynamics.exact`).
-        prm: :class:`satdrag_jax.params.Params`; only ``prm.atmosphere`` is used.
+        y: state vector (see [`satdrag_jax.dynamics.exact`][satdrag_jax.dynamics.exact]).
+        prm: [`Params`][satdrag_jax.params.Params]; only ``prm.atmosphere`` is used.
 
     Returns:
         ``e p r1 / H``, nondimensional, with ``H`` the local scale height at perigee at the
         state's time (zero for
-        a circular orbit). The rates of :func:`rates` are good to
-        1e-2 relative where it exceeds :data:`VALID_LAMBDA_P` (for a given lift law,
+        a circular orbit). The rates of [`rates`][satdrag_jax.dynamics.laplace.rates] are good to
+        1e-2 relative where it exceeds [`VALID_LAMBDA_P`][satdrag_jax.dynamics.laplace.VALID_LAMBDA_P] (for a given lift law,
         ``VALID_LAMBDA_P_BY_CONTROL[control]``).
     """
     e = exact.eccentricity(y)
@@ -131,8 +131,8 @@ def rates(y, prm, control: str, lateral: bool) -> jnp.ndarray:
 
     Args:
         y: state vector ``(p, k, q, tau, i, node, delta)`` (see
-            :mod:`satdrag_jax.dynamics.exact`), lengths in ``r1``, angles in rad.
-        prm: :class:`satdrag_jax.params.Params` (uses ``eps, cx, cy, cn, c1, atmosphere``).
+            [`satdrag_jax.dynamics.exact`][satdrag_jax.dynamics.exact]), lengths in ``r1``, angles in rad.
+        prm: [`Params`][satdrag_jax.params.Params] (uses ``eps, cx, cy, cn, c1, atmosphere``).
         control: static; ``"none"`` (constant lift ``prm.cy``), ``"perigee-raise"`` (2.1) or
             ``"perigee-lower"`` (2.9) (lift ``-+prm.c1`` on the two half-revolutions).
         lateral: static; ``False`` sets the ``i, node, delta`` rates to zero.
@@ -140,10 +140,10 @@ def rates(y, prm, control: str, lateral: bool) -> jnp.ndarray:
     Returns:
         Averaged ``dy/dtau``, shape ``(7,)``; the ``tau`` component is 1. For ``e = 0``, where
         the asymptotics do not apply, the element rates are zero (finite, with finite
-        gradients) and :func:`lambda_p` is 0.
+        gradients) and [`lambda_p`][satdrag_jax.dynamics.laplace.lambda_p] is 0.
 
     Raises:
-        ValueError: for a ``control`` not in :data:`CONTROLS`.
+        ValueError: for a ``control`` not in [`CONTROLS`][satdrag_jax.dynamics.laplace.CONTROLS].
     """
     if control not in CONTROLS:
         raise ValueError(f"control must be one of {CONTROLS}, got {control!r}")

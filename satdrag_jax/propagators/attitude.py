@@ -1,10 +1,10 @@
 """Motion about the centre of mass for a scenario: exact and averaged runs, regime, phase plane.
 
-:func:`run_attitude` reads the ``[attitude]`` section of a scenario, integrates the exact
-coupled system (1.5)-(1.8), (4.1)-(4.4) of :mod:`satdrag_jax.dynamics.attitude` over
+[`run_attitude`][satdrag_jax.propagators.attitude.run_attitude] reads the ``[attitude]`` section of a scenario, integrates the exact
+coupled system (1.5)-(1.8), (4.1)-(4.4) of [`satdrag_jax.dynamics.attitude`][satdrag_jax.dynamics.attitude] over
 ``kappa tau`` in ``[0, span_kappa_tau]`` and, for a resonance ``Omega = n omega / s``, the
 averaged system (4.8) from the same start; it classifies the motion and returns an
-:class:`AttitudeRun` whose ``report`` is a JSON-able dict. :func:`plot_phase_plane` draws the
+[`AttitudeRun`][satdrag_jax.propagators.attitude.AttitudeRun] whose ``report`` is a JSON-able dict. [`plot_phase_plane`][satdrag_jax.plotting.attitude.plot_phase_plane] draws the
 phase plane ``(gamma, d gamma / d tau)``: the exact trajectory over the averaged separatrices.
 
 Conventions. ``Omega`` of (4.3) is ``n omega0 / s`` for a resonance (so ``q = 0`` at the start
@@ -13,7 +13,7 @@ and ``z0 = (dphi/dtau(0) - Omega) / kappa``), and the initial rate itself withou
 start: always the same orbital phase, so the per-perigee jumps of ``z`` do not show as noise.
 
 The regime is read from the averaged phase plane with the orbit frozen (its energy
-``x'^2/2 + U(x)``, :func:`~satdrag_jax.dynamics.attitude.phase_potential`, ``x = sigma -
+``x'^2/2 + U(x)``, [`phase_potential`][satdrag_jax.dynamics.attitude.phase_potential], ``x = sigma -
 gamma``): ``"oscillation"`` about a stationary regime when the start lies in a bounded well,
 ``"passage"`` through resonance when ``d gamma / d tau`` must change sign once and the phase
 then runs off, ``"rotation"`` when it never changes sign (and always without a resonance).
@@ -32,12 +32,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import kepler, params
-from .constants import R_E_KM, tau_to_hours
-from .dynamics import attitude as dyn
-from .dynamics.exact import TAU, K, P, Q
-from .integrate import rk4_segment, rk4_step
-from .scenario import Scenario, ScenarioError, load_scenario
+from .. import params
+from ..atmosphere.laws import Exponential
+from ..constants import R_E_KM, tau_to_hours
+from ..dynamics import attitude as dyn
+from ..dynamics import kepler
+from ..dynamics.exact import TAU, K, P, Q
+from ..integrate.rk4 import rk4_segment, rk4_step
+from ..scenario import Scenario, ScenarioError, load_scenario
 
 TWO_PI = 2.0 * math.pi
 REGIME_TEXT = {
@@ -105,18 +107,16 @@ class Setup:
     @property
     def atmosphere(self):
         """The isothermal density law (1.3) with ``h = H / r1`` (the only one section 4 uses)."""
-        from .atmosphere import Exponential
-
         return Exponential(h=jnp.asarray(self.h))
 
     def exact_params(self) -> dyn.AttitudeParams:
-        """The :class:`~satdrag_jax.dynamics.attitude.AttitudeParams` of the exact system."""
+        """The [`AttitudeParams`][satdrag_jax.dynamics.attitude.AttitudeParams] of the exact system."""
         a = jnp.asarray
         return dyn.AttitudeParams(a(self.kappa), a(float(self.f)), a(self.cx0), a(self.c1),
                                   a(self.omega_ref), a(self.eps), self.atmosphere)
 
     def averaged_args(self, method: str = "quadrature") -> dyn.AveragedArgs:
-        """The :class:`~satdrag_jax.dynamics.attitude.AveragedArgs` of (4.8), orbit frozen."""
+        """The [`AveragedArgs`][satdrag_jax.dynamics.attitude.AveragedArgs] of (4.8), orbit frozen."""
         a = jnp.asarray
         res = _coefficients(a(self.p0), a(self.e0), self.atmosphere, self.n, self.s, method)
         return dyn.AveragedArgs(res, a(self.kappa), a(float(self.f)), a(self.cx0), a(self.c1),
@@ -124,14 +124,14 @@ class Setup:
 
 
 def setup(scenario: Scenario | str, **overrides) -> Setup:
-    """The :class:`Setup` of a scenario with an ``[attitude]`` section.
+    """The [`Setup`][satdrag_jax.propagators.attitude.Setup] of a scenario with an ``[attitude]`` section.
 
     Args:
-        scenario: a :class:`~satdrag_jax.scenario.Scenario`, a built-in name or a path.
-        **overrides: dotted keys, as for :func:`~satdrag_jax.scenario.load_scenario`.
+        scenario: a [`Scenario`][satdrag_jax.scenario.Scenario], a built-in name or a path.
+        **overrides: dotted keys, as for [`load_scenario`][satdrag_jax.scenario.load_scenario].
 
     Returns:
-        The :class:`Setup`: ``Omega = n omega0 / s`` for a resonance, else the initial rate
+        The [`Setup`][satdrag_jax.propagators.attitude.Setup]: ``Omega = n omega0 / s`` for a resonance, else the initial rate
         ``attitude.rate0_rot_per_rev * omega0`` (rad per unit ``tau``); ``tau_end =
         attitude.span_kappa_tau / kappa``.
 
@@ -215,8 +215,8 @@ def _sample(L, y, sigma_prev):
 
 
 @functools.partial(jax.jit, static_argnames=("steps_per_rev", "buffer"))
-def _exact_history(y0, L0, sigma0, prm, n_rev, steps_per_rev: int, buffer: int):
-    """History rows (:func:`_sample`) after each of ``n_rev`` revolutions in ``L`` (RK4).
+def exact_history(y0, L0, sigma0, prm, n_rev, steps_per_rev: int, buffer: int):
+    """History rows (``_sample``) after each of ``n_rev`` revolutions in ``L`` (RK4).
 
     Rows past ``n_rev`` are NaN; ``buffer`` fixes the shape, so ``n_rev`` and every parameter
     value can change without recompiling.
@@ -236,7 +236,7 @@ def _exact_history(y0, L0, sigma0, prm, n_rev, steps_per_rev: int, buffer: int):
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "simplified"))
-def _averaged_history(w0, tau_end, args, steps: int, simplified: bool = False):
+def averaged_history(w0, tau_end, args, steps: int, simplified: bool = False):
     """The averaged solution at ``steps + 1`` equal steps in ``[0, tau_end]`` (RK4)."""
     f = dyn.simplified_rates if simplified else dyn.averaged_rates
     h = tau_end / steps
@@ -259,7 +259,7 @@ def _buffer(n_rev: int) -> int:
 
 
 def integrate_exact(st: Setup, n_rev: int | None = None, buffer: int | None = None) -> dict:
-    """Integrate the exact coupled system of a :class:`Setup`, sampled once per revolution.
+    """Integrate the exact coupled system of a [`Setup`][satdrag_jax.propagators.attitude.Setup], sampled once per revolution.
 
     Args:
         st: the set-up.
@@ -280,8 +280,8 @@ def integrate_exact(st: Setup, n_rev: int | None = None, buffer: int | None = No
     y0 = jnp.array([st.p0, st.e0 * math.cos(st.sigma0), st.e0 * math.sin(st.sigma0), 0.0, 0.0,
                     0.0, 0.0, st.z0, st.phi0])
     L0 = jnp.asarray(st.sigma0 + st.theta0)
-    hist = np.asarray(_exact_history(y0, L0, jnp.asarray(st.sigma0), st.exact_params(),
-                                     jnp.asarray(n_rev), st.steps_per_rev, buffer))[: n_rev + 1]
+    hist = np.asarray(exact_history(y0, L0, jnp.asarray(st.sigma0), st.exact_params(),
+                                    jnp.asarray(n_rev), st.steps_per_rev, buffer))[: n_rev + 1]
     y, sigma, m = hist[:, 1:-2], hist[:, -2], hist[:, -1]
     e = np.hypot(y[:, K], y[:, Q])
     p = y[:, P]
@@ -298,19 +298,19 @@ def integrate_exact(st: Setup, n_rev: int | None = None, buffer: int | None = No
 
 def integrate_averaged(st: Setup, tau_end: float | None = None, method: str = "quadrature",
                        steps: int = _AVERAGED_STEPS) -> dict:
-    """Integrate the averaged resonance system (4.8) of a :class:`Setup` from its start.
+    """Integrate the averaged resonance system (4.8) of a [`Setup`][satdrag_jax.propagators.attitude.Setup] from its start.
 
     Args:
         st: the set-up (must be resonant).
         tau_end: end time, nondimensional ``tau`` (default ``st.tau_end``).
         method: coefficients, ``"quadrature"`` (exact averages) or ``"laplace"`` ((4.8) as
-            printed); see :func:`~satdrag_jax.dynamics.attitude.resonance_coefficients`.
+            printed); see [`resonance_coefficients`][satdrag_jax.dynamics.attitude.resonance_coefficients].
         steps: RK4 steps (static); the averaged motion is slow, so the default is ample.
 
     Returns:
         A dict of NumPy arrays: ``tau``, ``z``, ``q``, ``gamma`` (rad), ``dgamma`` (rad per
         unit ``tau``) and ``dM`` (rad), and ``args``, the
-        :class:`~satdrag_jax.dynamics.attitude.AveragedArgs` used.
+        [`AveragedArgs`][satdrag_jax.dynamics.attitude.AveragedArgs] used.
 
     Raises:
         ValueError: for an unknown ``method``.
@@ -318,7 +318,7 @@ def integrate_averaged(st: Setup, tau_end: float | None = None, method: str = "q
     tau_end = st.tau_end if tau_end is None else tau_end
     args = st.averaged_args(method)
     w0 = jnp.array([st.z0, 0.0, st.gamma0, 0.0])
-    ws = np.asarray(_averaged_history(w0, jnp.asarray(tau_end), args, steps))
+    ws = np.asarray(averaged_history(w0, jnp.asarray(tau_end), args, steps))
     tau = np.linspace(0.0, tau_end, steps + 1)
     return {"tau": tau, "z": ws[:, dyn.AZ], "q": ws[:, dyn.AQ], "gamma": ws[:, dyn.AGAMMA],
             "dgamma": st.kappa * (ws[:, dyn.AZ] - ws[:, dyn.AQ]), "dM": ws[:, dyn.ADM],
@@ -336,7 +336,7 @@ def classify(x0: float, v0: float, args: dyn.AveragedArgs) -> tuple[str, float |
     Args:
         x0: start ``x = sigma - gamma``, rad.
         v0: start ``x' = -d gamma / d tau``, rad per unit ``tau``.
-        args: the :class:`~satdrag_jax.dynamics.attitude.AveragedArgs` of (4.8).
+        args: the [`AveragedArgs`][satdrag_jax.dynamics.attitude.AveragedArgs] of (4.8).
 
     Returns:
         ``(regime, centre)``: ``"oscillation"`` with the centre ``x`` (rad, the minimum of
@@ -397,13 +397,13 @@ def observed_regime(gamma: np.ndarray, dgamma: np.ndarray) -> tuple[str, int]:
 
 @dataclasses.dataclass(frozen=True)
 class AttitudeRun:
-    """The outcome of :func:`run_attitude`.
+    """The outcome of [`run_attitude`][satdrag_jax.propagators.attitude.run_attitude].
 
     Attributes:
-        setup: the :class:`Setup`.
-        report: a JSON-able dict (see :func:`run_attitude`).
-        exact: arrays of :func:`integrate_exact`.
-        averaged: arrays of :func:`integrate_averaged` (``None`` without a resonance).
+        setup: the [`Setup`][satdrag_jax.propagators.attitude.Setup].
+        report: a JSON-able dict (see [`run_attitude`][satdrag_jax.propagators.attitude.run_attitude]).
+        exact: arrays of [`integrate_exact`][satdrag_jax.propagators.attitude.integrate_exact].
+        averaged: arrays of [`integrate_averaged`][satdrag_jax.propagators.attitude.integrate_averaged] (``None`` without a resonance).
     """
 
     setup: Setup
@@ -417,10 +417,10 @@ def run_attitude(scenario: Scenario | str, **overrides) -> AttitudeRun:
 
     Args:
         scenario: a scenario with an ``[attitude]`` section, a built-in name or a path.
-        **overrides: dotted keys, as for :func:`~satdrag_jax.scenario.load_scenario`.
+        **overrides: dotted keys, as for [`load_scenario`][satdrag_jax.scenario.load_scenario].
 
     Returns:
-        An :class:`AttitudeRun`. Its ``report`` holds ``status`` (``"ok"``, ``"reentered"``:
+        An [`AttitudeRun`][satdrag_jax.propagators.attitude.AttitudeRun]. Its ``report`` holds ``status`` (``"ok"``, ``"reentered"``:
         the perigee radius fell to ``R_E``, or ``"invalid"``: a non-finite ``z`` or ``e >=
         1``), the set-up (``kappa``, ``eps``, ``b``, ``f``, ``cx0``, ``c1``, mean motion
         ``omega0`` and ``Omega`` in rad per unit ``tau``), the start (``gamma0_deg``,
@@ -437,7 +437,7 @@ def run_attitude(scenario: Scenario | str, **overrides) -> AttitudeRun:
 
     Raises:
         ScenarioError: for a scenario without ``[attitude]`` or with inconsistent values
-            (see :func:`setup`).
+            (see [`setup`][satdrag_jax.propagators.attitude.setup]).
     """
     t0 = time.perf_counter()
     st = setup(scenario, **overrides)
@@ -513,93 +513,3 @@ def run_attitude(scenario: Scenario | str, **overrides) -> AttitudeRun:
     return AttitudeRun(setup=st, report=rep, exact=ex, averaged=av)
 
 
-def plot_phase_plane(run: AttitudeRun, path) -> None:
-    """Draw the phase plane ``(gamma, d gamma / d tau)`` of a run to a PNG file.
-
-    The exact trajectory (one point per revolution) is drawn over the averaged one and over
-    the averaged separatrices: the energy levels of (4.9) through its saddles, and the level
-    of the start. Without a resonance the plane is ``(phi - phi0 - Omega tau, d phi / d tau -
-    Omega)``, where the averaged motion is the origin. matplotlib is imported here only.
-
-    Args:
-        run: an :class:`AttitudeRun`.
-        path: output file (PNG).
-
-    Raises:
-        ImportError: if matplotlib is not installed (the ``plot`` extra).
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    st, ex, av, rep = run.setup, run.exact, run.averaged, run.report
-    fig = Figure(figsize=(7.5, 5.0), dpi=120)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    if av is None:
-        ax.plot(ex["phi"] - st.phi0 - st.omega_ref * ex["tau"], st.kappa * ex["z"], ".",
-                ms=2.5, color="C0", label="exact (per revolution)")
-        ax.plot([0.0], [0.0], "o", color="C1", label="averaged (uniform rotation)")
-        ax.set_xlabel(r"$\varphi - \varphi_0 - \Omega\tau$ (rad)")
-        ax.set_ylabel(r"$d\varphi/d\tau - \Omega$")
-    else:
-        args = av["args"]
-        g_all = np.concatenate([ex["gamma"], av["gamma"]])
-        v_all = np.concatenate([ex["dgamma"], av["dgamma"]])
-        g_lo, g_hi = float(g_all.min()), float(g_all.max())
-        vmax = max(float(np.abs(v_all).max()), 1e-12)
-        centres = [st.sigma0 - r["x_rad"] for r in rep.get("stationary_regimes", []) if r["stable"]]
-        if centres:
-            # Show a whole period about the centre nearest the run: the separatrix loop.
-            mid = 0.5 * (g_lo + g_hi)
-            gc = min((c + TWO_PI * round((mid - c) / TWO_PI) for c in centres),
-                     key=lambda c: abs(c - mid))
-            g_lo, g_hi = min(g_lo, gc - math.pi), max(g_hi, gc + math.pi)
-            u_c = float(dyn.phase_potential(jnp.asarray(st.sigma0 - gc), args))
-            for r in rep["stationary_regimes"]:
-                if not r["stable"]:
-                    gs = st.sigma0 - r["x_rad"]
-                    gs += TWO_PI * round((gc - gs) / TWO_PI)
-                    for g in (gs - TWO_PI, gs, gs + TWO_PI):
-                        du = float(dyn.phase_potential(jnp.asarray(st.sigma0 - g), args)) - u_c
-                        if abs(g - gc) < 1.5 * math.pi and du > 0.0:
-                            vmax = max(vmax, math.sqrt(2.0 * du))
-        pad = max(0.3, 0.05 * (g_hi - g_lo))
-        g_lo, g_hi = g_lo - pad, g_hi + pad
-        vmax *= 1.3
-        gg, vv = np.meshgrid(np.linspace(g_lo, g_hi, 600), np.linspace(-vmax, vmax, 400))
-        energy = 0.5 * vv**2 + np.asarray(dyn.phase_potential(jnp.asarray(st.sigma0 - gg), args))
-        e0 = 0.5 * (st.kappa * st.z0) ** 2 + float(dyn.phase_potential(
-            jnp.asarray(st.sigma0 - st.gamma0), args))
-        ax.contour(gg, vv, energy, levels=[e0], colors="0.6", linestyles="--", linewidths=0.8)
-        saddles = False
-        for reg in rep.get("stationary_regimes", []):
-            # The regime repeats every 2 pi in gamma.
-            g0 = st.sigma0 - reg["x_rad"]
-            ks = np.arange(math.floor((g_lo - g0) / TWO_PI), math.ceil((g_hi - g0) / TWO_PI) + 1)
-            for g in g0 + TWO_PI * ks:
-                if not g_lo <= g <= g_hi:
-                    continue
-                if reg["stable"]:
-                    ax.plot([g], [0.0], "o", color="C2", ms=5)
-                else:
-                    ax.plot([g], [0.0], "x", color="C3", ms=7)
-                    saddles = True
-                    level = float(dyn.phase_potential(jnp.asarray(st.sigma0 - g), args))
-                    ax.contour(gg, vv, energy, levels=[level], colors="C3", linewidths=1.0)
-        ax.plot(av["gamma"], av["dgamma"], "-", color="C1", lw=1.2, label="averaged (4.8)")
-        ax.plot(ex["gamma"], ex["dgamma"], ".", color="C0", ms=2.5, label="exact (per revolution)")
-        if saddles:
-            ax.plot([], [], "-", color="C3", label="separatrix (averaged)")
-        ax.plot([], [], "--", color="0.6", label="averaged level of the start")
-        ax.set_xlim(g_lo, g_hi)
-        ax.set_ylim(-vmax, vmax)
-        ax.set_xlabel(r"$\gamma = \varphi - nM/s$ (rad)")
-        ax.set_ylabel(r"$d\gamma/d\tau$")
-    title = f"{st.name}: {REGIME_TEXT[rep['regime']]}"
-    if st.resonant:
-        title += f" (n = {st.n}, s = {st.s}, kappa = {st.kappa:g})"
-    ax.set_title(title, fontsize=10)
-    ax.axhline(0.0, color="0.85", lw=0.6, zorder=0)
-    ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(path, format="png")

@@ -3,12 +3,12 @@
 Both models replace the fast revolution by its mean, so the state changes on the slow time
 scale ``tau ~ 1/eps`` and a few dozen adaptive steps cover a lifetime that the exact model
 needs hundreds of revolutions for. The state is the exact model's vector (see
-:mod:`satdrag_jax.dynamics.exact`) plus the revolution count ``N`` with ``dN/dtau = 1/T``
+[`satdrag_jax.dynamics.exact`][satdrag_jax.dynamics.exact]) plus the revolution count ``N`` with ``dN/dtau = 1/T``
 (1.11): the mean number of revolutions, which differs from the exact model's count (turns of
 the longitude ``L``) by less than one (the fast phase of the first approximation is accurate
 to ``O(1)``, section 1).
 
-The solver is the adaptive Dormand-Prince 5(4) of :func:`satdrag_jax.integrate.solve_adaptive`
+The solver is the adaptive Dormand-Prince 5(4) of [`solve_adaptive`][satdrag_jax.integrate.dopri.solve_adaptive]
 under ``solver.averaged_rtol``; the stops are an event located inside the step where it
 occurs, so the end point is exact to the tolerance and differentiated by the
 implicit-function theorem.
@@ -21,11 +21,14 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .dynamics import averaged as _avg
-from .dynamics import exact
-from .dynamics.exact import DELTA, INC, NODE, TAU, Forces, P
-from .params import Config, Params
-from .propagate import INVALID, REENTERED, STEP_LIMIT, STOPPED
+from ..dynamics import averaged as _avg
+from ..dynamics import exact
+from ..dynamics.exact import DELTA, INC, NODE, TAU, Forces, P
+from ..dynamics.lift import lift_pair
+from ..integrate.dopri import solve_adaptive
+from ..params import Config, Params
+from ..status import INVALID, REENTERED, STEP_LIMIT, STOPPED
+from .exact import initial_state
 
 N_REV = exact.N_STATE  # index of the revolution count in the slow state
 SIGMA = N_REV + 1  # index of the continuous line of apsides (turns counted)
@@ -45,24 +48,25 @@ class SlowFinal(NamedTuple):
     min_lambda_p: jnp.ndarray  # smallest validity parameter lambda p met (laplace), else nan
 
 
-def lift_pair(config: Config, prm: Params):
-    """``(Cy before perigee, Cy after perigee)``: constant, or the switched laws (2.1), (2.9).
+def averaged_rates(config: Config, prm: Params, nodes: int, lift: Callable | None = None) -> Callable:
+    """``f(y) -> <dy/dtau>`` of the numerically averaged system ([`satdrag_jax.dynamics.averaged`][satdrag_jax.dynamics.averaged]).
 
-    Nondimensional lift coefficients: for (2.1) ``(+C1, -C1)``, for (2.9) ``(-C1, +C1)``.
+    Args:
+        config: static configuration (its lift law ``control`` and ``lateral``).
+        prm: built parameters.
+        nodes: Gauss-Legendre nodes per half arc.
+        lift: optional lift schedule ``cy(theta)`` (rad in, nondimensional out) in place of
+            the scenario's law (the lift control optimiser flies one).
     """
-    from .propagate import _lift
-
-    return _lift(config, prm, after_perigee=False), _lift(config, prm, after_perigee=True)
-
-
-def averaged_rates(config: Config, prm: Params, nodes: int) -> Callable:
-    """``f(y) -> <dy/dtau>`` of the numerically averaged system (:mod:`.dynamics.averaged`)."""
-    cy_before, cy_after = lift_pair(config, prm)
+    if lift is None:
+        cy_before, cy_after = lift_pair(config.control, prm.cy, prm.c1)
+    else:
+        cy_before = cy_after = jnp.zeros_like(prm.cx)  # the schedule gives cy
     fb = Forces(prm.eps, prm.cx, cy_before, prm.cn)
     fa = Forces(prm.eps, prm.cx, cy_after, prm.cn)
 
     def f(y):
-        return _avg.rates(y, fb, fa, prm.atmosphere, prm.cutoff, config.lateral, nodes)
+        return _avg.rates(y, fb, fa, prm.atmosphere, prm.cutoff, config.lateral, nodes, lift=lift)
 
     return f
 
@@ -88,14 +92,12 @@ def propagate(prm: Params, config: Config, rates: Callable, sample_tau=None,
             steps is reported.
 
     Returns:
-        :class:`SlowFinal`, nondimensional (lengths in ``r1``, time ``tau``, angles in rad),
+        [`SlowFinal`][satdrag_jax.propagators.averaged.SlowFinal], nondimensional (lengths in ``r1``, time ``tau``, angles in rad),
         with status 0 stopped (``stop.e``, ``stop.perigee_altitude_km`` or ``stop.days``),
         1 reentered (perigee radius at ``R_E``), 2 step_limit (``solver.max_revolutions`` mean
         revolutions, or the solver's step budget) or 3 invalid (``prm.valid`` false, or the
         state left ``0 <= e < 1``, ``p > 0`` or became non-finite). Nothing is raised.
     """
-    from .integrate import solve_adaptive
-    from .propagate import initial_state
 
     y0, _ = initial_state(prm)
     z0 = jnp.concatenate([y0, jnp.zeros((1,), y0.dtype), prm.sigma0[None]])

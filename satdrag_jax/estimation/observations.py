@@ -1,19 +1,19 @@
 """Observed orbital decay: a TLE history or a plain CSV, as eccentricity and perigee height.
 
-The fit (:mod:`satdrag_jax.fit`) compares a model's eccentricity ``e`` and perigee altitude
+The fit ([`satdrag_jax.estimation.decay`][satdrag_jax.estimation.decay]) compares a model's eccentricity ``e`` and perigee altitude
 ``hp_km`` with observations of them against time. This module reads those observations from
-two kinds of file and returns them as :class:`Observations`, one row per epoch:
+two kinds of file and returns them as [`Observations`][satdrag_jax.estimation.observations.Observations], one row per epoch:
 
-- a TLE history (:func:`read_tle`): two-line element sets, with or without a name line, read
+- a TLE history ([`read_tle`][satdrag_jax.estimation.observations.read_tle]): two-line element sets, with or without a name line, read
   with the ``sgp4`` package. ``e`` is the SGP4 mean eccentricity and ``a_km`` the mean
-  semi-major axis from the Brouwer mean motion (see :func:`read_tle`);
-- a CSV file (:func:`read_csv`): a header and one row per observation, with a time column,
+  semi-major axis from the Brouwer mean motion (see [`read_tle`][satdrag_jax.estimation.observations.read_tle]);
+- a CSV file ([`read_csv`][satdrag_jax.estimation.observations.read_csv]): a header and one row per observation, with a time column,
   ``e`` and ``hp_km``.
 
 Altitudes are measured from the equatorial radius ``R_E_KM`` = 6378.137 km, as everywhere
 in the library: ``hp_km = a_km (1 - e) - R_E_KM``, ``ha_km = a_km (1 + e) - R_E_KM``.
 
-Every problem with a file raises :class:`ObservationError`, a ``ValueError`` whose one-line
+Every problem with a file raises [`ObservationError`][satdrag_jax.estimation.observations.ObservationError], a ``ValueError`` whose one-line
 message starts ``PATH:LINE:`` and says what is wrong. This is host-side input handling: it
 uses NumPy, never JAX, and is never imported by the numerics.
 """
@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from sgp4.api import SGP4_ERRORS, WGS72, Satrec
 
-from .constants import R_E_KM
+from ..constants import R_E_KM
 
 __all__ = [
     "ObservationError",
@@ -44,18 +44,21 @@ __all__ = [
     "write_csv",
 ]
 
-#: Length of a TLE data line: 68 characters and the checksum digit.
 TLE_LINE_LENGTH = 69
-#: File name endings read as TLE files and as CSV files by :func:`load_observations`.
+"""Length of a TLE data line: 68 characters and the checksum digit."""
 TLE_SUFFIXES = (".tle", ".txt")
+"""File name endings read as TLE files and as CSV files by [`load_observations`][satdrag_jax.estimation.observations.load_observations].
+
+"""
 CSV_SUFFIXES = (".csv",)
-#: Names accepted for the absolute time column of a CSV file (ISO 8601, UTC).
 CSV_TIME_COLUMNS = ("epoch", "date", "time")
-#: Largest disagreement (km) allowed between a CSV's ``a_km``/``ha_km`` and the values derived
-#: from its ``e`` and ``hp_km``. Printed mean elements are rounded to far better than this;
-#: what it catches is a column in the wrong unit (m) or the wrong origin (radius, not altitude:
-#: 6378 km off).
+"""Names accepted for the absolute time column of a CSV file (ISO 8601, UTC)."""
 CSV_CONSISTENCY_KM = 1.0
+"""Largest disagreement (km) allowed between a CSV's ``a_km``/``ha_km`` and the values derived
+from its ``e`` and ``hp_km``. Printed mean elements are rounded to far better than this;
+what it catches is a column in the wrong unit (m) or the wrong origin (radius, not altitude:
+6378 km off).
+"""
 
 _US_PER_DAY = 86_400_000_000
 
@@ -99,7 +102,7 @@ class Observations(NamedTuple):
         """Plain, JSON-serialisable form: lists of floats, epochs as ISO 8601 UTC strings.
 
         Epochs are written ``YYYY-MM-DDTHH:MM:SS.ffffffZ`` (``None`` where there is none).
-        :meth:`from_dict` reads this back exactly.
+        ``from_dict`` reads this back exactly.
         """
         return {
             "epoch": [_iso(t) for t in self.epoch],
@@ -113,12 +116,12 @@ class Observations(NamedTuple):
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Observations:
-        """Build from a mapping of columns, validated as :func:`read_csv` validates a file.
+        """Build from a mapping of columns, validated as [`read_csv`][satdrag_jax.estimation.observations.read_csv] validates a file.
 
         Needs ``e``, ``hp_km`` and either ``epoch`` (ISO 8601 strings or ``datetime64``) or
         ``t_days``; ``a_km`` and ``ha_km`` are derived where missing, and ``t_days`` is
         recomputed from ``epoch`` where both are given. Sorts and removes duplicate epochs
-        as the readers do. Units as in :class:`Observations` (``t_days`` days, ``*_km`` km).
+        as the readers do. Units as in [`Observations`][satdrag_jax.estimation.observations.Observations] (``t_days`` days, ``*_km`` km).
 
         Raises:
             ObservationError: a missing column, columns of different lengths, an unreadable
@@ -201,12 +204,12 @@ def read_tle(path: str | Path, *, checksum: str = "error") -> Observations:
     Args:
         path: the TLE file.
         checksum: what a wrong checksum does: ``"error"`` (the default) raises
-            :class:`ObservationError`; ``"warn"`` issues a ``UserWarning`` naming the line
+            [`ObservationError`][satdrag_jax.estimation.observations.ObservationError]; ``"warn"`` issues a ``UserWarning`` naming the line
             and keeps the set. A wrong checksum means some digit of the line is corrupt, and
             which one cannot be told, so by default the file is refused rather than fitted.
 
     Returns:
-        The sets as :class:`Observations` (sorted, duplicate epochs removed: see there).
+        The sets as [`Observations`][satdrag_jax.estimation.observations.Observations] (sorted, duplicate epochs removed: see there).
 
     Raises:
         ObservationError: the file is missing or malformed; the message names the line.
@@ -397,7 +400,7 @@ def read_csv(path: str | Path) -> Observations:
     - ``hp_km``: perigee altitude above ``R_E_KM``, km;
     - optional ``a_km`` and ``ha_km``: derived where missing (``a_km = (R_E_KM + hp_km) /
       (1 - e)``); where given, they must agree with ``e`` and ``hp_km`` to within
-      :data:`CSV_CONSISTENCY_KM`, and are kept as given.
+      [`CSV_CONSISTENCY_KM`][satdrag_jax.estimation.observations.CSV_CONSISTENCY_KM], and are kept as given.
 
     Blank lines and lines starting with ``#`` are skipped.
 
@@ -405,7 +408,7 @@ def read_csv(path: str | Path) -> Observations:
         path: the CSV file.
 
     Returns:
-        The rows as :class:`Observations` (sorted, duplicate epochs removed: see there).
+        The rows as [`Observations`][satdrag_jax.estimation.observations.Observations] (sorted, duplicate epochs removed: see there).
 
     Raises:
         ObservationError: the file is missing or malformed; the message names the line.
@@ -479,7 +482,7 @@ def read_csv(path: str | Path) -> Observations:
 
 
 def write_csv(obs: Observations, path: str | Path) -> None:
-    """Write observations as a CSV that :func:`read_csv` reads back to the same values.
+    """Write observations as a CSV that [`read_csv`][satdrag_jax.estimation.observations.read_csv] reads back to the same values.
 
     Columns ``epoch`` (ISO 8601 UTC; omitted when there are no absolute epochs), ``t_days``
     (days), ``e``, ``a_km``, ``hp_km``, ``ha_km`` (km); floats at full precision (``repr``).
@@ -550,10 +553,10 @@ def load_observations(path: str | Path) -> Observations:
     """Read a TLE file (``.tle``, ``.txt``) or a CSV file (``.csv``), by its extension.
 
     Args:
-        path: the file; :func:`read_tle` or :func:`read_csv` reads it.
+        path: the file; [`read_tle`][satdrag_jax.estimation.observations.read_tle] or [`read_csv`][satdrag_jax.estimation.observations.read_csv] reads it.
 
     Returns:
-        :class:`Observations` (``t_days`` in days, ``a_km``, ``hp_km``, ``ha_km`` in km).
+        [`Observations`][satdrag_jax.estimation.observations.Observations] (``t_days`` in days, ``a_km``, ``hp_km``, ``ha_km`` in km).
 
     Raises:
         ObservationError: a missing file, an unknown extension, or a malformed file.

@@ -42,7 +42,7 @@ def time_between(theta1, theta2, p, e):
 def true_anomaly_at(theta1, dtau, p, e):
     """True anomaly (continuous, rad) reached ``dtau`` after ``theta1`` in unperturbed motion.
 
-    The inverse of :func:`time_between` (eq. (1.10)): ``theta1`` in rad, ``dtau`` in ``tau``,
+    The inverse of [`time_between`][satdrag_jax.dynamics.kepler.time_between] (eq. (1.10)): ``theta1`` in rad, ``dtau`` in ``tau``,
     ``p`` in units of ``r1``. Kepler's equation by 30 Newton steps.
     """
     n = ((1.0 - e * e) / p) ** 1.5

@@ -25,30 +25,18 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import kepler
-from .dynamics import exact
-from .dynamics.averaged import arc_half_width
-from .dynamics.exact import DELTA, INC, NODE, TAU, Forces, K, P, Q
-from .integrate import (
-    Segment,
-    adaptive_segment,
-    collocation_crossed,
-    collocation_solve,
-    rk4_segment,
-    rk4_step,
-)
-from .params import Config, Params
+from ..dynamics import exact, kepler
+from ..dynamics.averaged import arc_half_width
+from ..dynamics.exact import DELTA, INC, NODE, TAU, Forces, K, P, Q
+from ..dynamics.lift import lift_coefficient
+from ..integrate.collocation import collocation_crossed, collocation_solve
+from ..integrate.diffrax_adapter import adaptive_segment
+from ..integrate.rk4 import Segment, rk4_segment, rk4_step
+from ..params import Config, Params
+from ..status import INVALID, PENDING, REENTERED, RUNNING, STEP_LIMIT, STOPPED
 
 TWO_PI = 2.0 * jnp.pi
 
-# Per-trajectory status codes.
-RUNNING = -1
-STOPPED = 0  # a stop condition was reached
-REENTERED = 1  # the perigee fell below the Earth's surface
-STEP_LIMIT = 2  # max_revolutions passes of the loop without reaching a stop
-INVALID = 3  # inadmissible parameters, or the state left the admissible region (e >= 1, NaN)
-PENDING = -2  # internal: the pass just tried crosses a stop; it is redone with the stop located
-STATUS_NAMES = {STOPPED: "stopped", REENTERED: "reentered", STEP_LIMIT: "step_limit", INVALID: "invalid"}
 
 _ALIGN_ITERATIONS = 2
 # A collocation pass whose estimated error left (Collocation.residual, relative to the
@@ -100,20 +88,6 @@ def _events(y, prm: Params):
     return jnp.stack([e - prm.e_stop, rp - prm.rp_stop, prm.tau_stop - y[TAU], rp - prm.r_earth])
 
 
-def _lift(config: Config, prm: Params, after_perigee: bool):
-    """Lift coefficient on a half-revolution: constant cy, or the switched laws (2.1), (2.9).
-
-    (2.1) "perigee-raise": Cy = -C1 for 0 < theta < pi, +C1 for pi < theta < 2 pi;
-    (2.9) "perigee-lower": the opposite signs.
-    """
-    if config.control == "none":
-        return prm.cy
-    sign = -1.0 if after_perigee else 1.0
-    if config.control == "perigee-lower":
-        sign = -sign
-    return sign * prm.c1
-
-
 def _cutoff_angle(y, prm: Params):
     """Half-width ``theta_c`` of the drag arc around perigee (pi when drag acts everywhere)."""
     return arc_half_width(y, prm.atmosphere, prm.cutoff)
@@ -155,12 +129,12 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
     """Integrate the exact equations from the initial elements until a stop.
 
     Args:
-        prm: nondimensional parameters (see :func:`satdrag_jax.params.build`).
+        prm: nondimensional parameters (see [`build`][satdrag_jax.params.build]).
         config: static choices (control law, method, steps per revolution, step limit).
         history: if positive, record the state after each of the first ``history`` passes.
 
     Returns:
-        :class:`Final`.
+        [`Final`][satdrag_jax.propagators.exact.Final].
     """
     n_half = config.steps_per_rev // 2
     controlled = config.control != "none"
@@ -200,7 +174,7 @@ def propagate(prm: Params, config: Config, history: int = 0) -> Final:
         return s, s.hit, None
 
     def forces(after_perigee):
-        return Forces(prm.eps, prm.cx, _lift(config, prm, after_perigee), prm.cn)
+        return Forces(prm.eps, prm.cx, lift_coefficient(config.control, prm.cy, prm.c1, after_perigee), prm.cn)
 
     def body(c: _Carry, locate: bool, method: str = config.method) -> _Carry:
         y, L = c.y, c.L

@@ -7,7 +7,7 @@ atmosphere (1.3); it is an input so that the formulas can be scaled to another `
 
 Every function is pure, elementwise in its array arguments (they broadcast), jitted at its
 own boundary and differentiable with ``jax.grad``. Inputs are not validated (the scenario file
-is, before :func:`satdrag_jax.models.run` calls these): ``e <= 0``, ``e0 >= 1``, ``h <= 0``
+is, before [`run`][satdrag_jax.runner.run] calls these): ``e <= 0``, ``e0 >= 1``, ``h <= 0``
 or ``cx = 0`` give meaningless, NaN or infinite values, not an error. Coefficients (``cx``,
 ``cy``, ``c1``, ``cn``, ``eps``) are nondimensional, angles in rad. The two lifetime formulas
 that the paper
@@ -28,8 +28,9 @@ derivations are in the docstrings and the checks in ``tests/test_analytic.py``):
   error of (1.26) against a numerical integration of the averaged system falls as ``h^2``;
   with the printed one only as ``h``.
 - El'iasberg's lifetime: ``2 eps Cx rho_0`` where the OCR shows ``2 e Cx rho_0``.
-- (2.8): see :func:`duration_lift`; the printed ``(h pi / 2)^{1/2}`` is ``(pi / (2 h))^{1/2}``.
-- (3.3): the second ``=`` between the arcsines is a minus sign (SEED-NOTES.md).
+- (2.8): see [`duration_lift`][satdrag_jax.propagators.analytic.duration_lift]; the printed ``(h pi / 2)^{1/2}`` is ``(pi / (2 h))^{1/2}``.
+- (3.3): the second ``=`` between the arcsines is a minus sign: with it the first integral
+  holds along a numerical integration of (3.1), with the equals sign it does not.
 """
 
 from __future__ import annotations
@@ -56,8 +57,8 @@ __all__ = [
     "perigee_radius_lift",
 ]
 
-#: Nodes of the fixed Gauss-Legendre rule used for ``J1`` (1.26) and the quadrature (2.8).
 GAUSS_LEGENDRE_NODES = 64
+"""Nodes of the fixed Gauss-Legendre rule used for ``J1`` (1.26) and the quadrature (2.8)."""
 
 
 def _gauss_legendre(integrand, a, b, n=GAUSS_LEGENDRE_NODES):
@@ -153,7 +154,7 @@ def perigee_density(e, e0, rho0, rp0, h):
 
         rho2 = rho0 [(1+e)e0 / ((1+e0)e)]^{1/2} (1 - h eta),
 
-    with ``eta`` the second-order term of (1.23) (see :func:`perigee_radius`). The error is
+    with ``eta`` the second-order term of (1.23) (see [`perigee_radius`][satdrag_jax.propagators.analytic.perigee_radius]). The error is
     ``O(h^2)`` relative.
 
     Args:
@@ -176,14 +177,15 @@ def _lifetime_f(e):
     return (3.0 + e) / (4.0 * (1.0 + e) * s) + jnp.log((r2 - s) / (r2 + s)) / (8.0 * r2)
 
 
-def _j1_integrand(x):
+def j1_integrand(x):
+    """The integrand of ``J1`` in (1.26), ``ln(x/(1+x)) x / ((1+x)^2 (1-x)^{3/2})``."""
     # ln(e/(1+e)) times dF/de; the printed (1-e)^{1/2} is read as (1-e)^{3/2} (module doc).
     return (jnp.log(x) - jnp.log1p(x)) * x / ((1.0 + x) ** 2 * (1.0 - x) ** 1.5)
 
 
-def _j1(e, e0, n=GAUSS_LEGENDRE_NODES):
+def j1(e, e0, n=GAUSS_LEGENDRE_NODES):
     """``J1 = int_{e0}^{e} ln(x/(1+x)) x / ((1+x)^2 (1-x)^{3/2}) dx`` of (1.26)."""
-    return _gauss_legendre(_j1_integrand, e0, e, n)
+    return _gauss_legendre(j1_integrand, e0, e, n)
 
 
 @partial(jax.jit, static_argnames=("first_order",))
@@ -228,7 +230,7 @@ def duration(e, e0, rp0, rho0, h, eps, cx, first_order=False):
         + 0.75 * c * (jnp.log(e0) - jnp.log1p(e0))
         + 0.125 * c * (3.0 + 4.0 * e0 - 3.0 * e0**2) / (e0 * (1.0 + e0))
     )
-    return scale * (a * df + 0.75 * c * _j1(e, e0))
+    return scale * (a * df + 0.75 * c * j1(e, e0))
 
 
 @jax.jit
@@ -353,11 +355,11 @@ def duration_lift(e, e0, rp0, rho0, h, eps, cx, c1, paper_form=False):
     """
     ex = partial(jnp.expand_dims, axis=-1)
     args = tuple(ex(jnp.asarray(v)) for v in (e0, rp0, rho0, h, eps, cx, c1))
-    integrand = _lift_integrand_printed if paper_form else _lift_integrand
+    integrand = lift_integrand_printed if paper_form else lift_integrand
     return _gauss_legendre(lambda x: integrand(x, *args), e0, e)
 
 
-def _lift_integrand(x, e0, rp0, rho0, h, eps, cx, c1):
+def lift_integrand(x, e0, rp0, rho0, h, eps, cx, c1):
     """``d(tau)/de`` at ``e = x``: the inverse of (2.2) along the perigee law (2.7)."""
     rp = perigee_radius_lift(x, e0, rp0, h, cx, c1)
     rho2 = rho0 * jnp.exp(-(rp - rp0) / h)
@@ -366,8 +368,8 @@ def _lift_integrand(x, e0, rp0, rho0, h, eps, cx, c1):
     return 1.0 / (de_dtau * (2.0 * cx + lift))
 
 
-def _lift_integrand_printed(x, e0, rp0, rho0, h, eps, cx, c1):
-    """Integrand of (2.8) as printed, with its prefactor (readings in :func:`duration_lift`)."""
+def lift_integrand_printed(x, e0, rp0, rho0, h, eps, cx, c1):
+    """Integrand of (2.8) as printed, with its prefactor (readings in [`duration_lift`][satdrag_jax.propagators.analytic.duration_lift])."""
     beta = c1 / cx * jnp.sqrt(2.0 * rp0 / (jnp.pi * h))
     ratio = (jnp.sqrt(1.0 + e0) + jnp.sqrt(e0)) / (jnp.sqrt(1.0 + x) + jnp.sqrt(x))
     scale = -rp0 / (eps * rho0 * cx) * jnp.sqrt(jnp.pi / (2.0 * h))
@@ -427,11 +429,11 @@ def _lateral_angles(e, e0, i0, omega0, rp0, h, cx, cn):
 def lateral_inclination(e, e0, i0, omega0, rp0, h, cx, cn):
     """Inclination under a lateral force, from the third first integral of (3.3).
 
-    (3.3), read with a minus sign between the arcsines (SEED-NOTES.md):
+    (3.3), read with a minus sign between the arcsines (module docstring):
 
         arcsin(cos i / c) - arcsin(cos i0 / c) = Phi,   c = (1 - sin^2 i0 sin^2 omega0)^{1/2},
 
-    with ``Phi`` from :func:`lateral_phase`. Evaluated as ``cos i = c sin(psi0 + Phi)``, which
+    with ``Phi`` from [`lateral_phase`][satdrag_jax.propagators.analytic.lateral_phase]. Evaluated as ``cos i = c sin(psi0 + Phi)``, which
     is the same on the branch of the arcsine and continues beyond it.
 
     Args:
@@ -457,10 +459,10 @@ def lateral_argument_of_perigee(e, e0, i0, omega0, rp0, h, cx, cn):
 
     ``sin(omega) = sin(i0) sin(omega0) / sin(i)`` (the first integral of (3.3)) with the
     sign of ``cos(omega) = c cos(psi) / sin(i)`` from the third, so
-    ``omega = atan2(k, c cos(psi))`` (see :func:`lateral_inclination`).
+    ``omega = atan2(k, c cos(psi))`` (see [`lateral_inclination`][satdrag_jax.propagators.analytic.lateral_inclination]).
 
     Args:
-        e, e0, i0, omega0, rp0, h, cx, cn: as in :func:`lateral_inclination`.
+        e, e0, i0, omega0, rp0, h, cx, cn: as in [`lateral_inclination`][satdrag_jax.propagators.analytic.lateral_inclination].
 
     Returns:
         ``omega``, rad, in ``(-pi, pi]``.
@@ -484,9 +486,9 @@ def lateral_node(e, e0, i0, omega0, node0, rp0, h, cx, cn):
     Undefined for an equatorial orbit (``sin i = 0``).
 
     Args:
-        e, e0, i0, omega0: as in :func:`lateral_inclination`.
+        e, e0, i0, omega0: as in [`lateral_inclination`][satdrag_jax.propagators.analytic.lateral_inclination].
         node0: initial longitude of the ascending node, rad.
-        rp0, h, cx, cn: as in :func:`lateral_inclination`.
+        rp0, h, cx, cn: as in [`lateral_inclination`][satdrag_jax.propagators.analytic.lateral_inclination].
 
     Returns:
         Longitude of the ascending node, rad (continuous in ``e`` while ``sin(i) > 0``,

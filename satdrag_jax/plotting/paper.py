@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 
-#: The section 2 cases of Figures 1 and 2: control (2.1), control (2.9), ballistic.
+from ..runner import run
+
 FIGURE_CASES = (
     ("paper-2-raise", "control (2.1): perigee raised", "tab:blue"),
     ("paper-2-lower", "control (2.9): perigee lowered", "tab:red"),
     ("paper-2-ballistic", "ballistic", "k"),
 )
+"""The section 2 cases of Figures 1 and 2: control (2.1), control (2.9), ballistic."""
 FIGURES = ("paper-fig1", "paper-fig2")
 
 
@@ -24,11 +26,9 @@ def _finite(history: dict) -> dict:
 def figure_histories(models_to_run=("exact", "averaged")) -> dict:
     """Histories of the three section 2 cases for each model: ``{(case, model): history}``.
 
-    Each history is :attr:`satdrag_jax.models.Result.history` (``t_hours`` in hours,
+    Each history is [`history`][satdrag_jax.results.Result.history] (``t_hours`` in hours,
     ``hp_km`` in km, ``e``, ...) with the unused (NaN) rows dropped.
     """
-    from .models import run
-
     out = {}
     for name, _, _ in FIGURE_CASES:
         for model in models_to_run:
@@ -43,7 +43,7 @@ def paper_figure(which: str, path: str, histories: dict | None = None) -> dict:
         which: ``"paper-fig1"`` (time in days against e) or ``"paper-fig2"`` (perigee
             altitude in km against e). Not checked: any other value draws Figure 2.
         path: output PNG.
-        histories: from :func:`figure_histories` (computed when not given).
+        histories: from [`figure_histories`][satdrag_jax.plotting.paper.figure_histories] (computed when not given).
 
     Returns:
         The end points drawn: ``{case: {model: (e_end, days_end, hp_end_km)}}``.

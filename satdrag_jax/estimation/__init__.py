@@ -1,0 +1,47 @@
+"""Estimation: observed decays, least squares, the decay fit and the density history.
+
+- [`satdrag_jax.estimation.observations`][satdrag_jax.estimation.observations]: TLE histories and CSV files of observed decay;
+- [`satdrag_jax.estimation.least_squares`][satdrag_jax.estimation.least_squares]: Levenberg-Marquardt (and L-BFGS) with
+  Gauss-Newton uncertainties, for any JAX residual;
+- [`satdrag_jax.estimation.decay`][satdrag_jax.estimation.decay]: fitting scenario keys to an observed decay, and the
+  re-entry it predicts;
+- [`satdrag_jax.estimation.model`][satdrag_jax.estimation.model]: the model a fit compares with the observations (its
+  residual, its curves, the observations' weights);
+- [`satdrag_jax.estimation.density_history`][satdrag_jax.estimation.density_history]: a smooth density factor in time fitted with it;
+- [`satdrag_jax.estimation.timing`][satdrag_jax.estimation.timing]: how many days early or late a fitted decay runs.
+"""
+
+from .decay import (
+    DEFAULT_PARAMS,
+    REENTRY_ALTITUDE_KM,
+    DecayFit,
+    fit,
+    fit_scenario,
+    start_estimate,
+)
+from .density_history import DensityHistory, default_smoothing
+from .least_squares import FitResult, LogTransform, least_squares, propagate_covariance
+from .observations import ObservationError, Observations, load_observations, read_csv, read_tle
+from .timing import TimingResiduals, timing_residuals
+
+__all__ = [
+    "DEFAULT_PARAMS",
+    "REENTRY_ALTITUDE_KM",
+    "DecayFit",
+    "DensityHistory",
+    "FitResult",
+    "LogTransform",
+    "ObservationError",
+    "Observations",
+    "TimingResiduals",
+    "default_smoothing",
+    "fit",
+    "fit_scenario",
+    "least_squares",
+    "load_observations",
+    "propagate_covariance",
+    "read_csv",
+    "read_tle",
+    "start_estimate",
+    "timing_residuals",
+]
