@@ -25,6 +25,7 @@ import math
 import os
 import sys
 import time
+import warnings
 
 from . import params, studies
 from .estimation import fit
@@ -37,7 +38,7 @@ from .propagators.attitude import REGIME_TEXT, run_attitude
 from .runner import MODELS, analytic_coverage, run
 from .scenario import ScenarioError, builtin_names, builtin_text, load_scenario
 from .studies import DEFAULT_CHUNK_SIZE, DEFAULT_MODEL, MODEL_CHUNK_SIZE, summary
-from .studies.storage import check_out_path
+from .studies.storage import ChunkWarning, check_out_path
 
 EXIT_USAGE = 2
 """Exit status of bad input (a usage error or a refused value)."""
@@ -366,6 +367,18 @@ def _run_study(kind, args):
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, stop)
+    show = warnings.showwarning
+
+    def warn(message, category, *args, **kwargs):  # a damaged chunk: one line each
+        if issubclass(category, ChunkWarning):
+            print(f"satdrag: warning: {_one_line(message)}", file=sys.stderr)
+        else:
+            show(message, category, *args, **kwargs)
+
+    caught = warnings.catch_warnings()  # restores the filters and showwarning after
+    caught.__enter__()
+    warnings.simplefilter("always", ChunkWarning)
+    warnings.showwarning = warn
     t0 = time.perf_counter()
     try:
         if kind == "sweep":
@@ -382,6 +395,7 @@ def _run_study(kind, args):
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
+        caught.__exit__(None, None, None)
     wall = time.perf_counter() - t0
     if kind == "montecarlo" and args.plot is not None:
         _write_plot(lambda path: plot_lifetimes(

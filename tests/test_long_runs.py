@@ -41,7 +41,7 @@ def _chunks_whole(side):
     """Every chunk file on disk loads whole (a kill never leaves a partial one)."""
     names = sorted(p.name for p in side.iterdir()) if side.is_dir() else []
     for name in names:
-        assert name == "manifest.json" or name.startswith("chunk-") or ".tmp-" in name, name
+        assert name in ("manifest.json", "lock") or name.startswith("chunk-") or ".tmp-" in name, name
         if name.startswith("chunk-"):
             with np.load(side / name) as z:
                 assert all(z[f].shape == (1,) for f in RESULT_FIELDS), name

@@ -3,17 +3,38 @@
 [`write_table`][satdrag_jax.studies.storage.write_table] and [`read_table`][satdrag_jax.studies.storage.read_table] handle ``.csv``, ``.parquet`` and ``.nc``;
 [`Sidecar`][satdrag_jax.studies.storage.Sidecar] is the folder ``OUT.chunks/`` of one run, its manifest (a hash of the
 inputs, so that a resume with other inputs is refused) and one ``.npz`` per finished chunk.
-Every file is written atomically ([`atomic_write`][satdrag_jax.studies.storage.atomic_write]).
+Every file is written atomically ([`atomic_write`][satdrag_jax.studies.storage.atomic_write]), with the permissions
+``open()`` would give it (``0666`` less the umask).
+
+Faults, as a user meets them:
+
+- **An output folder that cannot be written** (``/proc/x.csv``, a read-only folder, a parent
+  that is a file) is refused before any work starts: [`check_out_path`][satdrag_jax.studies.storage.check_out_path] creates and
+  removes a temporary file there.
+- **A failed write** (a full disk, ``ENOSPC``, or any ``OSError`` writing a chunk or the final
+  file) raises [`StorageError`][satdrag_jax.studies.storage.StorageError], one line naming the error, the path and how many
+  chunks are safely saved; the saved chunks stay, and a resume once space is freed continues.
+- **A damaged chunk.** Each ``.npz`` holds a SHA-256 of its arrays (entry ``sha256``). On a
+  resume, a chunk that is truncated, overwritten or fails its checksum is named in a
+  [`ChunkWarning`][satdrag_jax.studies.storage.ChunkWarning] and recomputed.
+- **Two runs on one output.** A run holds ``OUT.chunks/lock`` (its PID and host, created with
+  ``O_CREAT | O_EXCL``) while it writes; a second run is refused. A lock whose PID is dead
+  on this host (a killed run) is taken over. The lock goes at the end and on errors.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import glob
+import hashlib
 import json
 import os
 import shutil
+import socket
 import tempfile
+import warnings
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -31,16 +52,65 @@ MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
 
 
-def check_out_path(out) -> Path:
-    """``out`` as a Path, or a ScenarioError: an unknown extension, a missing folder, or the
-    writer's package not installed."""
+LOCK = "lock"
+"""The name of the lock file in ``OUT.chunks/``: ``{"pid": ..., "host": ...}`` of the run
+writing the chunks."""
+
+
+def _umask() -> int:
+    # os.umask can only be read by setting it: set and restore at once, at import.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+FILE_MODE = 0o666 & ~_umask()
+"""The permissions of every file written: what ``open()`` gives a new file."""
+
+
+class StorageError(ScenarioError):
+    """A file of a study could not be written (a full disk, a folder that cannot be written);
+    the message is one line saying what happened, where, and what is saved."""
+
+
+class ChunkWarning(UserWarning):
+    """A saved chunk that is damaged (truncated, overwritten, a wrong checksum) and is
+    recomputed."""
+
+
+def _errno_text(exc: OSError) -> str:
+    if exc.errno is not None:
+        return f"{exc.strerror or os.strerror(exc.errno)} ({errno.errorcode.get(exc.errno, exc.errno)})"
+    return str(exc)
+
+
+def _check_writable(out, folder: Path) -> None:
+    """Create and remove a temporary file in ``folder``, or a ScenarioError."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{Path(out).name}.tmp-")
+        os.close(fd)
+        os.remove(tmp)
+    except (OSError, ValueError) as exc:  # ValueError: a NUL in the name
+        text = _errno_text(exc) if isinstance(exc, OSError) else str(exc)
+        raise ScenarioError(f"out {str(out)!r}: cannot write in {str(folder)!r}: "
+                            f"{text}") from None
+
+
+def check_out_path(out, probe: bool = True) -> Path:
+    """``out`` as a Path, or a ScenarioError: an unknown extension, a missing folder, a folder
+    that cannot be written (if ``probe``), or the writer's package not installed."""
     path = Path(out)
     ext = path.suffix.lower()
     if ext not in FORMATS:
         raise ScenarioError(f"out {str(out)!r}: must end in .csv, .parquet or .nc")
     folder = path.resolve().parent
     if not folder.is_dir():
-        raise ScenarioError(f"out {str(out)!r}: no such directory {str(folder)!r}")
+        what = "not a directory" if folder.exists() else "no such directory"
+        raise ScenarioError(f"out {str(out)!r}: {what} {str(folder)!r}")
+    if path.is_dir():
+        raise ScenarioError(f"out {str(out)!r}: is a directory")
+    if probe:
+        _check_writable(out, folder)
     need = {".parquet": ("pyarrow",), ".nc": ("xarray", "h5netcdf")}.get(ext, ())
     for mod in need:
         try:
@@ -52,10 +122,14 @@ def check_out_path(out) -> Path:
 
 
 def atomic_write(path: Path, write: Callable[[str], None]) -> None:
-    """``write(tmp)`` to a temporary file beside ``path``, fsync, then rename it over ``path``."""
+    """``write(tmp)`` to a temporary file beside ``path``, fsync, then rename it over ``path``;
+    the file gets [`FILE_MODE`][satdrag_jax.studies.storage.FILE_MODE] (mkstemp's own is 0600)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.tmp-", suffix=path.suffix)
-    os.close(fd)
     try:
+        try:
+            os.fchmod(fd, FILE_MODE)
+        finally:
+            os.close(fd)
         write(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
@@ -71,8 +145,10 @@ def write_table(df, out) -> None:
 
     Raises:
         ScenarioError: as [`check_out_path`][satdrag_jax.studies.storage.check_out_path] (extension, folder, missing writer package).
+        OSError: the write failed (a full disk); the temporary file is removed and an earlier
+            ``out`` left as it was.
     """
-    path = check_out_path(out)
+    path = check_out_path(out, probe=False)  # a failed write: the writer's own OSError
     ext = path.suffix.lower()
 
     def write(tmp):
@@ -116,11 +192,38 @@ def read_table(path):
     raise ScenarioError(f"{str(path)!r}: must end in " + ", ".join(FORMATS))
 
 
+def _checksum(arrays: dict) -> str:
+    """SHA-256 of named arrays: each name, dtype, shape and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}:{a.dtype.str}:{a.shape}:".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:  # os.kill would signal a process group
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except (OSError, OverflowError):
+        return False
+    return True
+
+
 class Sidecar:
-    """The chunk folder ``OUT.chunks/`` of a run: its manifest and one ``.npz`` per chunk."""
+    """The chunk folder ``OUT.chunks/`` of a run: its manifest, one ``.npz`` per chunk and
+    the lock of the run writing them."""
 
     def __init__(self, out: Path):
         self.dir = out.with_name(out.name + ".chunks")
+        self.locked = False
+        self.damaged: set[int] = set()  # chunks found damaged and not yet written again
 
     def chunk(self, c: int) -> Path:
         return self.dir / f"chunk-{c:08d}.npz"
@@ -128,10 +231,84 @@ class Sidecar:
     def existing(self) -> bool:
         return self.dir.is_dir()
 
-    def check(self, manifest: dict, resume: bool) -> str | None:
-        """Why this run may not use the folder, or None."""
+    def saved(self) -> int:
+        """The number of chunk files in the folder, less those found damaged."""
+        if not self.existing():
+            return 0
+        damaged = {self.chunk(c).name for c in self.damaged}
+        return sum(p.name not in damaged for p in self.dir.glob("chunk-*.npz"))
+
+    # --- the lock ---------------------------------------------------------------------------
+
+    def _holder(self, other_hosts: bool = True) -> str | None:
+        """Who holds the lock, if a live run does (or one that cannot be checked: another
+        host, unless ``other_hosts`` is False; an unreadable lock); None if there is no lock or
+        its run is dead on this host."""
+        path = self.dir / LOCK
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            return f"unknown (lock unreadable: {_errno_text(exc)})"
+        try:
+            info = json.loads(text)
+            pid, host = int(info["pid"]), str(info["host"])
+        except (ValueError, KeyError, TypeError):
+            return "unknown (lock unreadable)"
+        if host == socket.gethostname() and not _pid_alive(pid):
+            return None
+        if host != socket.gethostname() and not other_hosts:
+            return None
+        return f"pid {pid} on {host}"
+
+    def _busy(self, holder: str) -> str:
+        return (f"another run ({holder}) is writing the chunks in {self.dir}: wait for it to "
+                f"finish, or choose another output file (if no such run is alive, delete "
+                f"{self.dir / LOCK})")
+
+    def lock(self) -> None:
+        """Take the lock (ScenarioError if a live run holds it); a stale one is taken over."""
+        path = self.dir / LOCK
+        text = json.dumps({"pid": os.getpid(), "host": socket.gethostname()})
+        for _ in range(2):
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, FILE_MODE)
+            except FileExistsError:
+                holder = self._holder()
+                if holder is not None:
+                    raise ScenarioError(self._busy(holder)) from None
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()  # a stale lock: its run is dead
+                continue
+            except OSError as exc:
+                raise StorageError(f"cannot write {path}: {_errno_text(exc)}") from None
+            try:
+                os.write(fd, text.encode())
+            finally:
+                os.close(fd)
+            self.locked = True
+            return
+        raise ScenarioError(self._busy("unknown"))
+
+    def release(self) -> None:
+        """Give the lock back, if this run holds it."""
+        if self.locked:
+            with contextlib.suppress(OSError):
+                (self.dir / LOCK).unlink()
+            self.locked = False
+
+    # --- the manifest and the chunks --------------------------------------------------------
+
+    def check(self, manifest: dict, resume: bool, other_hosts: bool = True) -> str | None:
+        """Why this run may not use the folder, or None. ``other_hosts=False`` ignores a lock
+        taken on another host (in the processes of a run other than 0: on a file system
+        shared by the hosts, process 0's)."""
         if not self.existing():
             return None
+        holder = self._holder(other_hosts)
+        if holder is not None:
+            return self._busy(holder)
         path = self.dir / MANIFEST
         if not resume:
             if not path.exists() and not any(self.dir.glob("chunk-*.npz")):
@@ -160,7 +337,12 @@ class Sidecar:
         return (self.dir / MANIFEST).exists()
 
     def start(self, manifest: dict) -> None:
-        self.dir.mkdir(exist_ok=True)
+        """Create the folder, take the lock, clear what a kill left and write the manifest."""
+        try:
+            self.dir.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise StorageError(self.failure(self.dir, exc)) from None
+        self.lock()
         for stale in self.dir.glob(".*.tmp-*"):  # left by a kill during a write
             with contextlib.suppress(OSError):
                 stale.unlink()
@@ -175,32 +357,62 @@ class Sidecar:
         def write(tmp):
             Path(tmp).write_text(text)
 
-        atomic_write(path, write)
+        try:
+            atomic_write(path, write)
+        except OSError as exc:
+            raise StorageError(self.failure(path, exc)) from None
+
+    def failure(self, path: Path, exc: OSError) -> str:
+        """The message of a failed write of ``path``: the error, what is saved, what to do."""
+        n = self.saved()
+        return (f"cannot write {path}: {_errno_text(exc)}; {n} finished chunk"
+                f"{'' if n == 1 else 's'} safely saved in {self.dir}: free some space (or fix "
+                "the folder) and rerun the same command with --resume")
 
     def load(self, c: int, member: np.ndarray) -> dict | None:
         """The results of chunk ``c`` if it is on disk, whole and of the members ``member``
-        (indices, in the order run)."""
+        (indices, in the order run); None if it is missing. A damaged chunk (unreadable, a
+        wrong checksum, other members) gives a [`ChunkWarning`][satdrag_jax.studies.storage.ChunkWarning] naming it, and None."""
         path = self.chunk(c)
         if not path.exists():
             return None
+        why = None
         try:
             with np.load(path) as z:
-                res = {f: z[f] for f in RESULT_FIELDS}
-                saved = z["member"]
-        except (OSError, ValueError, KeyError, EOFError):
+                arrays = {f: z[f] for f in (*RESULT_FIELDS, "member")}
+                stored = str(z["sha256"]) if "sha256" in z.files else None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            why = f"unreadable ({type(exc).__name__}: {exc})"
+        else:
+            if stored is None:
+                why = "no checksum"
+            elif stored != _checksum(arrays):
+                why = "wrong checksum"
+            elif arrays["member"].shape != member.shape or not np.array_equal(arrays["member"], member):
+                why = "other members than this run's"
+            elif any(arrays[f].shape != member.shape for f in RESULT_FIELDS):
+                why = "arrays of the wrong length"
+        if why is not None:
+            self.damaged.add(c)
+            warnings.warn(f"{path}: damaged chunk ({why}); recomputing it", ChunkWarning,
+                          stacklevel=2)
             return None
-        if saved.shape != member.shape or not np.array_equal(saved, member):
-            return None
-        if any(v.shape != member.shape for v in res.values()):
-            return None
-        return res
+        return {f: arrays[f] for f in RESULT_FIELDS}
 
     def save(self, c: int, res: dict, member: np.ndarray) -> None:
+        """Write chunk ``c`` with its checksum, atomically; a StorageError if it fails."""
+        arrays = {"member": member, **res}
+        sha = np.array(_checksum(arrays))
+
         def write(tmp):
             with open(tmp, "wb") as f:
-                np.savez(f, member=member, **res)
+                np.savez(f, sha256=sha, **arrays)
 
-        atomic_write(self.chunk(c), write)
+        try:
+            atomic_write(self.chunk(c), write)
+        except OSError as exc:
+            raise StorageError(self.failure(self.chunk(c), exc)) from None
+        self.damaged.discard(c)
 
     def remove(self) -> None:
         """Delete the folder, its manifest last: a kill part-way leaves a folder that resumes
@@ -210,4 +422,5 @@ class Sidecar:
                 chunk.unlink()
         with contextlib.suppress(OSError):
             (self.dir / MANIFEST).unlink()
+        self.release()
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -29,7 +29,9 @@ Execution:
   chunks and writes exactly the file an uninterrupted run writes; a resume whose inputs differ
   is refused, naming what differs. The final file is assembled at the end, again atomically,
   and the sidecar folder removed. A run without ``resume`` refuses to start over an existing
-  sidecar folder rather than discard its chunks.
+  sidecar folder rather than discard its chunks. A full disk, a damaged chunk, a folder that
+  cannot be written and a second run on the same output: see
+  [`satdrag_jax.studies.storage`][satdrag_jax.studies.storage].
 - **Several processes (hosts).** Call ``jax.distributed.initialize`` in every process
   before the study (see [`sweep`][satdrag_jax.studies.study.sweep]). Chunk ``c`` then belongs to process
   ``c % jax.process_count()``; each process runs its own chunks on its local devices and
@@ -56,7 +58,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -68,7 +69,7 @@ from ..status import INVALID, STATUS_NAMES
 from ..version import __version__
 from .devices import agree, barrier, collect, dispatch, gather, sharded
 from .members import Members, admissible, grid_members, mc_members
-from .storage import MANIFEST_FORMAT, Sidecar, check_out_path, write_table
+from .storage import MANIFEST_FORMAT, Sidecar, StorageError, check_out_path, write_table
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -224,10 +225,10 @@ def _plan(n: int, chunk_size: int, devices) -> _Plan:
     return _Plan(chunks, padded, mine, devices, nproc, pid)
 
 
-def _open_sidecar(path: Path, sc: Scenario, members: Members, model: str, chunk_size: int,
-                  plan: _Plan, resume: bool) -> Sidecar:
-    """The chunk folder of ``path``, checked against the inputs (a resume must match them)
-    and started, process 0 first."""
+def _open_sidecar(sidecar: Sidecar, sc: Scenario, members: Members, model: str,
+                  chunk_size: int, plan: _Plan, resume: bool) -> None:
+    """Check the chunk folder against the inputs (a resume must match them) and start it
+    (taking its lock), process 0 first."""
     parts = {
         "scenario": hashlib.sha256(sc.to_toml().encode()).hexdigest(),
         "model": model,
@@ -241,8 +242,7 @@ def _open_sidecar(path: Path, sc: Scenario, members: Members, model: str, chunk_
         "n_chunks": len(plan.chunks), "parts": parts,
         "inputs_sha256": hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest(),
     }
-    sidecar = Sidecar(path)
-    agree(sidecar.check(manifest, resume))
+    agree(sidecar.check(manifest, resume, other_hosts=plan.pid == 0))
     # Process 0 prepares the folder first; on a file system shared by the processes the
     # others then find it ready, on separate file systems each prepares its own.
     if plan.pid == 0:
@@ -250,7 +250,6 @@ def _open_sidecar(path: Path, sc: Scenario, members: Members, model: str, chunk_
     barrier("satdrag-study-started")
     if plan.pid != 0 and not sidecar.started():
         sidecar.start(manifest)
-    return sidecar
 
 
 def _run_chunks(prepared: runner.Prepared, model: str, members: Members, plan: _Plan,
@@ -334,19 +333,28 @@ def _study(scenario, members: Members, model: str, out, chunk_size: int | None, 
     plan = _plan(members.n, chunk_size, devices)
     sidecar = None
     if path is not None:
-        sidecar = _open_sidecar(path, sc, members, model, chunk_size, plan, resume)
-    run_order = _run_order(sc, keys, members, model, plan.devices)
-    results = _run_chunks(prepared, model, members, plan, run_order, sidecar, progress)
-    if plan.nproc > 1:
-        results = gather(results, plan.chunks, plan.nproc, plan.pid)
-    df = _table(members, results, plan, run_order)
-    df.attrs.update({"kind": members.kind, "scenario": sc.name, "model": model,
-                     "n_devices": len(plan.devices), "n_processes": plan.nproc})
-    if path is not None:
-        if plan.pid == 0:
-            write_table(df, path)
-        barrier("satdrag-study-written")
-        sidecar.remove()
+        sidecar = Sidecar(path)
+    try:
+        if sidecar is not None:
+            _open_sidecar(sidecar, sc, members, model, chunk_size, plan, resume)
+        run_order = _run_order(sc, keys, members, model, plan.devices)
+        results = _run_chunks(prepared, model, members, plan, run_order, sidecar, progress)
+        if plan.nproc > 1:
+            results = gather(results, plan.chunks, plan.nproc, plan.pid)
+        df = _table(members, results, plan, run_order)
+        df.attrs.update({"kind": members.kind, "scenario": sc.name, "model": model,
+                         "n_devices": len(plan.devices), "n_processes": plan.nproc})
+        if sidecar is not None:
+            if plan.pid == 0:
+                try:
+                    write_table(df, path)
+                except OSError as exc:
+                    raise StorageError(sidecar.failure(path, exc)) from None
+            barrier("satdrag-study-written")
+            sidecar.remove()
+    finally:
+        if sidecar is not None:
+            sidecar.release()  # on an error; the saved chunks stay for a resume
     df.attrs["wall_s"] = time.perf_counter() - t_start
     return df
 
