@@ -217,6 +217,26 @@ def rhs_jax(t, y, args):
                                 jnp.cos, jnp.sin, jnp.sqrt, jnp.exp))
 
 
+PEER_MODULES = {"scipy": "scipy", "diffrax": "diffrax", "heyoka": "heyoka"}
+"""The package each peer tool needs (``pip install ".[bench]"``)."""
+
+
+def available_tools(tools):
+    """``tools`` less the peers whose package is not installed: each is named in a printed
+    note and its column is skipped."""
+    import importlib.util
+
+    out = []
+    for tool in tools:
+        module = PEER_MODULES.get(tool)
+        if module is not None and importlib.util.find_spec(module) is None:
+            print(f"note: {tool} is not installed (pip install '.[bench]'); skipping its column",
+                  flush=True)
+            continue
+        out.append(tool)
+    return out
+
+
 def import_heyoka():
     """heyoka, with its on-disk cache of JIT-compiled code off (compile times are measured)."""
     import heyoka as hy
@@ -960,7 +980,9 @@ def main():
     n = args.batch or (8 if quick else 1024)
     repeats = args.repeats or (1 if quick else 3)
     ref_steps = args.ref_steps or (128 if quick else 256)
-    tools = [t.strip() for t in args.tools.split(",") if t.strip()]
+    requested = [t.strip() for t in args.tools.split(",") if t.strip()]
+    tools = available_tools(requested)
+    missing = [t for t in requested if t not in tools]
     tols = TOLS_QUICK if quick else TOLS_FULL
     sweeps = parse_sweeps(args.sweep, quick)
     out_path = (
@@ -1024,7 +1046,8 @@ def main():
             f"Versions: {versions()}."
         ),
         "",
-        f"Command: `{command}` ({time.perf_counter() - wall0:.0f} s in all).",
+        f"Command: `{command}` ({time.perf_counter() - wall0:.0f} s in all)."
+        + (f" Skipped, not installed: {', '.join(missing)}." if missing else ""),
         "",
         "Problem: paper-1 (e0 = 0.4, p0 r1 = 9142 km, r1 = 6520 km, eps = 1e-3, Cx = 1) to a "
         f"time stop of {args.days:g} days (tau = {prob.tau_stop:.4f}), the accuracy measure e at "
