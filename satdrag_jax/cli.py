@@ -3,8 +3,10 @@
     satdrag run NAME_OR_PATH [--model exact] [--set section.key=value ...] [--json]
     satdrag compare NAME_OR_PATH [--set ...] [--json]
     satdrag figure paper-fig1|paper-fig2 --out FILE.png
+    satdrag --version
     satdrag scenarios
     satdrag show NAME_OR_PATH
+    satdrag keys [SECTION]
     satdrag attitude NAME_OR_PATH [--set section.key=value ...] [--json] [--plot FILE.png]
     satdrag sweep NAME_OR_PATH --grid KEY=START:STOP:NUM [--grid ...] --out FILE [--model M]
         [--set ...] [--chunk N] [--resume] [--json]
@@ -27,6 +29,7 @@ import sys
 import time
 
 from . import params, studies
+from .constants import R_E_KM
 from .estimation import fit
 from .estimation.observations import ObservationError, load_observations
 from .plotting.attitude import plot_phase_plane
@@ -35,9 +38,19 @@ from .plotting.paper import paper_figure
 from .plotting.studies import plot_lifetimes
 from .propagators.attitude import REGIME_TEXT, run_attitude
 from .runner import MODELS, analytic_coverage, run
-from .scenario import ScenarioError, builtin_names, builtin_text, load_scenario
+from .scenario import (
+    SCHEMA,
+    ScenarioError,
+    builtin_names,
+    builtin_text,
+    key_lines,
+    load_scenario,
+    perigee_radius_km,
+    unknown_key_message,
+)
 from .studies import DEFAULT_CHUNK_SIZE, DEFAULT_MODEL, MODEL_CHUNK_SIZE, summary
 from .studies.storage import check_out_path
+from .version import __version__
 
 EXIT_USAGE = 2
 """Exit status of bad input (a usage error or a refused value)."""
@@ -49,7 +62,24 @@ def _one_line(message) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(message))
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help that names each option's default: ``(default: X)`` appended where an option has
+    a default (not None or False) and its help does not already say it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if (default not in (None, False, argparse.SUPPRESS) and "default" not in text
+                and action.option_strings):
+            text += " (default: %(default)s)"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):  # one line, exit 2 (argparse's own convention)
         self.exit(EXIT_USAGE, f"satdrag: error: {_one_line(message)}\n")
 
@@ -120,7 +150,8 @@ def _summary(name, model, config, result, wall):
     d = result.to_dict()
     lines = [
         f"{name}: model {model}{_method(config) if model == 'exact' else ''}: {d['status']}",
-        f"  revolutions  {d['revolutions']:.3f}",
+        ("  revolutions  n/a (closed forms)" if not math.isfinite(d["revolutions"])
+         else f"  revolutions  {d['revolutions']:.3f}"),
         f"  duration     {d['t_hours']:.4f} h ({d['t_hours'] / 24.0:.4f} days)",
         f"  e            {d['e']:.6f}",
         (f"  perigee      radius {d['rp_km']:.3f} km, altitude {d['hp_km']:.3f} km, "
@@ -134,9 +165,29 @@ def _summary(name, model, config, result, wall):
     return "\n".join(lines)
 
 
+def stop_at_start(sc):
+    """Which stop condition already holds at the start (the run is then 0 h long), as a
+    sentence, or None. Read from the scenario's values as the propagators compare them: e at
+    or below ``stop.e``, the perigee at or below ``stop.perigee_altitude_km``."""
+    e_stop = sc.get("stop.e")
+    if e_stop is not None and sc["orbit.e0"] <= e_stop:
+        return (f"stop.e = {e_stop!r} already holds at the start (orbit.e0 = "
+                f"{sc['orbit.e0']!r}): the run is 0 h")
+    hp_stop = sc.get("stop.perigee_altitude_km")
+    if hp_stop is not None:
+        hp0 = perigee_radius_km(sc.values) - R_E_KM
+        if hp0 <= hp_stop:
+            return (f"stop.perigee_altitude_km = {hp_stop!r} already holds at the start (perigee "
+                    f"altitude {hp0:.3f} km): the run is 0 h")
+    return None
+
+
 def _cmd_run(args):
     sc = load_scenario(args.scenario, **parse_sets(args.set))
     _setup_jax()  # only once the input is known to be good
+    warning = stop_at_start(sc)
+    if warning is not None:
+        print(f"satdrag: warning: {warning}", file=sys.stderr)
     t0 = time.perf_counter()
     result = run(sc, model=args.model)
     wall = time.perf_counter() - t0
@@ -146,6 +197,8 @@ def _cmd_run(args):
               file=sys.stderr)
     if args.json:
         out = {"scenario": sc.name, "model": args.model, **result.to_dict(), "wall_s": wall}
+        if warning is not None:
+            out["warning"] = warning
         print(_json(out))
     else:
         config, _ = params.split(sc)
@@ -181,7 +234,7 @@ def _cmd_compare(args):
         return 0
     print(f"{sc.name}: every model against exact (run time after compilation)")
     head = (f"{'model':9s} {'status':9s} {'duration h':>12s} {'perigee chg km':>15s} {'e':>9s} "
-            f"{'revs':>9s} {'run ms':>9s} {'dt vs exact':>12s} {'d(drp) km':>10s}")
+            f"{'revs':>9s} {'run ms':>9s} {'rel dt vs exact':>15s} {'d(drp) km':>10s}")
     print(head)
     print("-" * len(head))
     warnings = []
@@ -191,7 +244,7 @@ def _cmd_compare(args):
             continue
         revs = "-" if math.isnan(row["revolutions"]) else f"{row['revolutions']:.2f}"
         print(f"{row['model']:9s} {row['status']:9s} {row['t_hours']:12.4f} {row['drp_km']:15.4f} "
-              f"{row['e']:9.6f} {revs:>9s} {row['run_s'] * 1e3:9.2f} {row['dt_rel']:+12.3e} "
+              f"{row['e']:9.6f} {revs:>9s} {row['run_s'] * 1e3:9.2f} {row['dt_rel']:+15.3e} "
               f"{row['ddrp_km']:+10.4f}")
         if not row["in_validity"]:
             warnings.append(f"warning: model {row['model']} used outside its validity "
@@ -225,11 +278,33 @@ def _cmd_scenarios(args):
 
 
 def _cmd_show(args):
-    if args.scenario in builtin_names():
-        print(builtin_text(args.scenario), end="")
-    else:
-        print(load_scenario(args.scenario).to_toml(), end="")
+    sc = load_scenario(args.scenario)
+    if args.scenario in builtin_names():  # its opening comment says what it is
+        for line in builtin_text(args.scenario).splitlines():
+            if not line.startswith("#"):
+                break
+            print(line)
+    print(sc.to_toml(), end="")
     return 0
+
+
+def _cmd_keys(args):
+    for line in key_lines(args.section):
+        print(line)
+    return 0
+
+
+def _check_study_keys(options, flag):
+    """Refuse an unknown ``--grid``/``--dist`` key with the closest numeric keys (``did you
+    mean X?``) before the study starts; the rest of each option is checked by its parser."""
+    known = {f"{s}.{k}" for s in SCHEMA for k in SCHEMA[s]}
+    for text in options or ():
+        key, sep, _ = text.partition("=")
+        key = key.strip()
+        dotted = key.replace("__", ".", 1) if "." not in key else key
+        if sep and key and dotted not in known:
+            raise ScenarioError(unknown_key_message(dotted, label=f"{flag} {text!r}",
+                                                    kinds=(float,)))
 
 
 def _attitude_summary(rep):
@@ -391,10 +466,12 @@ def _run_study(kind, args):
 
 
 def _cmd_sweep(args):
+    _check_study_keys(args.grid, "--grid")
     return _run_study("sweep", args)
 
 
 def _cmd_montecarlo(args):
+    _check_study_keys(args.dist, "--dist")
     return _run_study("montecarlo", args)
 
 
@@ -506,7 +583,8 @@ def _nonnegative_float(text):
 
 def _add_study_options(p, models):
     p.add_argument("scenario", help="built-in name (see `satdrag scenarios`) or path to a TOML file")
-    p.add_argument("--model", default=DEFAULT_MODEL, choices=models)
+    p.add_argument("--model", default=DEFAULT_MODEL, choices=models,
+                   help="the model every member runs: " + ", ".join(models))
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a value of the base scenario")
     p.add_argument("--chunk", type=_positive_int, default=None, metavar="N",
@@ -517,16 +595,23 @@ def _add_study_options(p, models):
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+_MODEL_HELP = ("exact (the equations integrated revolution by revolution), averaged (averaged "
+               "over a revolution by quadrature), laplace (the paper's asymptotic averaged "
+               "system, large lambda p) or analytic (the closed forms)")
+
+
 def build_parser():
     """The ``satdrag`` argument parser: one sub-command per line of the module docstring.
 
     Its ``error`` prints one line and exits with status 2.
     """
     parser = _Parser(prog="satdrag", description="Satellite orbit evolution under aerodynamic forces.")
+    parser.add_argument("--version", action="version", version=f"satdrag {__version__}",
+                        help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("run", help="integrate one scenario")
     p.add_argument("scenario", help="built-in name (see `satdrag scenarios`) or path to a TOML file")
-    p.add_argument("--model", default="exact", choices=MODELS)
+    p.add_argument("--model", default="exact", choices=MODELS, help=_MODEL_HELP)
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_run)
@@ -536,14 +621,18 @@ def build_parser():
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_compare)
     p = sub.add_parser("figure", help="redraw the paper's Figure 1 or 2 from the models")
-    p.add_argument("figure", choices=("paper-fig1", "paper-fig2"))
-    p.add_argument("--out", required=True, metavar="FILE.png")
+    p.add_argument("figure", choices=("paper-fig1", "paper-fig2"), help="which figure")
+    p.add_argument("--out", required=True, metavar="FILE.png", help="the PNG file to write")
     p.set_defaults(func=_cmd_figure)
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
-    p = sub.add_parser("show", help="print a scenario as TOML")
-    p.add_argument("scenario")
+    p = sub.add_parser("show", help="print a scenario as TOML, every key with its doc and unit")
+    p.add_argument("scenario", help="built-in name or path to a TOML file")
     p.set_defaults(func=_cmd_show)
+    p = sub.add_parser("keys", help="list the scenario keys: type, unit, default and doc")
+    p.add_argument("section", nargs="?", help="only this section's keys (orbit, atmosphere, "
+                   "vehicle, stop, solver, attitude)")
+    p.set_defaults(func=_cmd_keys)
     p = sub.add_parser("attitude", help="motion about the centre of mass (section 4)")
     p.add_argument("scenario", help="built-in name or TOML path with an [attitude] section")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
@@ -573,7 +662,8 @@ def build_parser():
     p.add_argument("--params", default=None, metavar="KEY,KEY",
                    help="scenario keys to fit (default atmosphere.H_km,vehicle.eps; with "
                    "--density-history and --scenario vehicle.eps, H the scenario's)")
-    p.add_argument("--model", default="averaged", choices=("averaged", "laplace", "exact"))
+    p.add_argument("--model", default="averaged", choices=("averaged", "laplace", "exact"),
+                   help="the model fitted: averaged, laplace or exact")
     p.add_argument("--plot", metavar="FILE.png", help="draw observed against fitted decay "
                    "(and the density history beside the 81-day F10.7)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -1,0 +1,202 @@
+"""The command line's front door: --version, help texts, `keys`, `show`, and the messages
+that point a user at the right key."""
+
+import argparse
+import json
+import re
+
+import pytest
+
+import satdrag_jax as sd
+from satdrag_jax.cli import build_parser, main
+from satdrag_jax.scenario import SCHEMA, key_unit
+from satdrag_jax.version import __version__
+
+
+def _error(capsys, argv):
+    """The one error line of ``argv``, which must exit with status 2."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("satdrag: error:") and "\n" not in err, err
+    return err
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"satdrag {__version__}"
+
+
+def _subparsers():
+    parser = build_parser()
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return action.choices
+
+
+@pytest.mark.parametrize("command", sorted(_subparsers()))
+def test_every_option_has_help_and_names_its_default(command, capsys):
+    sub = _subparsers()[command]
+    for action in sub._actions:
+        if isinstance(action, argparse._HelpAction):
+            continue
+        assert action.help, f"{command} {action.dest}: no help text"
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # the help, its line wrapping undone
+    for action in sub._actions:
+        if not action.option_strings or action.default in (None, False, argparse.SUPPRESS):
+            continue
+        assert f"(default: {action.default})" in text or "default" in action.help, (
+            f"{command} {action.option_strings[0]}: its default {action.default!r} is not named")
+
+
+def test_model_help_names_the_models_and_the_default(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for model in ("exact", "averaged", "laplace", "analytic"):
+        assert f"{model} (" in text
+    assert "(default: exact)" in text
+
+
+@pytest.mark.parametrize("key, close", [
+    ("orbit.ha0_kmx", "orbit.hp0_km"),
+    ("orbit.hp0_kmx", "orbit.hp0_km"),
+    ("vehicle.cxx", "vehicle.cx"),
+    ("atmosphere.H", "atmosphere.H_km"),
+    ("orbit.H_km", "atmosphere.H_km"),
+    ("stop.perigee_alt_km", "stop.perigee_altitude_km"),
+    ("vehicel.eps", "vehicle.eps"),
+])
+def test_unknown_key_says_did_you_mean(key, close, tmp_path, capsys):
+    with pytest.raises(sd.ScenarioError, match=re.escape(close)) as info:
+        sd.load_scenario("paper-1", **{key: 1.0})
+    assert "did you mean" in str(info.value) and "allowed" not in str(info.value)
+    # on the command line, as --set, and in a file
+    err = _error(capsys, ["run", "paper-1", "--set", f"{key}=1"])
+    assert f"did you mean {close}" in err or f"or {close}" in err, err
+    section, _, name = key.partition(".")
+    lines = sd.load_scenario("paper-1").to_toml().splitlines()
+    if f"[{section}]" in lines:  # the key goes in the file's table
+        at = lines.index(f"[{section}]")
+        lines[at + 1:at + 1] = [f"{name} = 1.0"]
+    else:
+        lines += [f"[{section}]", f"{name} = 1.0"]
+    path = tmp_path / "typo.toml"
+    path.write_text("\n".join(lines) + "\n")
+    err = _error(capsys, ["run", str(path)])
+    assert "did you mean" in err and close.partition(".")[0] in err, err
+
+
+def test_unknown_key_without_a_close_one_names_the_section_keys():
+    with pytest.raises(sd.ScenarioError) as info:
+        sd.load_scenario("paper-1", **{"orbit.size": 1.0})
+    msg = str(info.value)
+    assert "did you mean" not in msg and "allowed in [orbit]" in msg and "hp0_km" in msg
+    with pytest.raises(sd.ScenarioError, match="sections"):
+        sd.load_scenario("paper-1", **{"engine.thrust": 1.0})
+
+
+@pytest.mark.parametrize("argv, close", [
+    (["sweep", "paper-1", "--grid", "atmosphere.H=15:25:3", "--out", "x.csv"], "atmosphere.H_km"),
+    (["montecarlo", "paper-1", "--dist", "vehicle.cxx=normal(1,0.1)", "--n", "4"], "vehicle.cx"),
+])
+def test_unknown_study_key_says_did_you_mean(argv, close, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    err = _error(capsys, argv)
+    assert "did you mean" in err and close in err, err
+
+
+def test_keys_lists_the_schema(capsys):
+    assert main(["keys"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == sum(len(fields) for fields in SCHEMA.values())
+    line = next(x for x in lines if x.startswith("atmosphere.H_km "))
+    for word in ("float", "km", "20.0", "density scale height"):
+        assert word in line
+    assert main(["keys", "stop"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [x.split()[0] for x in lines] == [f"stop.{k}" for k in SCHEMA["stop"]]
+    assert "days" in lines[-1].split()[2]
+    err = _error(capsys, ["keys", "vehicel"])
+    assert "vehicle" in err
+
+
+def test_key_units():
+    assert key_unit("orbit.hp0_km") == "km"
+    assert key_unit("orbit.i0_deg") == "deg"
+    assert key_unit("stop.days") == "days"
+    assert key_unit("atmosphere.date_offset_days") == "days"
+    assert key_unit("vehicle.rho1_kg_m3") == "kg/m^3"
+    assert key_unit("vehicle.area_m2") == "m^2"
+    assert key_unit("vehicle.mass_kg") == "kg"
+    assert key_unit("orbit.e0") == "nondimensional"
+
+
+def _run_json(capsys, argv):
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for k in ("wall_s", "scenario"):
+        out.pop(k)
+    return out
+
+
+@pytest.mark.parametrize("name", sd.builtin_names())
+def test_show_round_trips_through_run(name, tmp_path, capsys):
+    assert main(["show", name]) == 0
+    text = capsys.readouterr().out
+    for line in text.splitlines():  # every key with its doc and unit, as a comment
+        if "=" in line and not line.startswith(("#", "name")):
+            assert re.search(r" # .+ \[[^\]]+\]$", line), line
+    path = tmp_path / "x.toml"
+    path.write_text(text)
+    assert sd.load_scenario(path).values == sd.load_scenario(name).values
+    assert (_run_json(capsys, ["run", str(path), "--model", "averaged", "--json"])
+            == _run_json(capsys, ["run", name, "--model", "averaged", "--json"]))
+
+
+def test_show_of_a_file_and_a_builtin_look_the_same(tmp_path, capsys):
+    assert main(["show", "paper-1"]) == 0
+    builtin = capsys.readouterr().out
+    path = tmp_path / "paper-1.toml"
+    path.write_text(builtin)
+    assert main(["show", str(path)]) == 0
+    from_file = capsys.readouterr().out
+    assert from_file == "\n".join(x for x in builtin.splitlines() if not x.startswith("#")
+                                  ).lstrip("\n") + "\n"
+    assert builtin.startswith("# Section 1 of the paper")
+
+
+def test_analytic_run_says_revolutions_are_not_counted(capsys):
+    assert main(["run", "paper-1", "--model", "analytic"]) == 0
+    out = capsys.readouterr().out
+    assert "revolutions  n/a (closed forms)" in out and "nan" not in out
+
+
+@pytest.mark.parametrize("sets, stop", [
+    (["stop.e=0.4"], "stop.e"),
+    (["stop.perigee_altitude_km=200"], "stop.perigee_altitude_km"),
+])
+def test_a_stop_that_holds_at_the_start_is_warned_of(sets, stop, capsys):
+    argv = ["run", "paper-1", "--model", "averaged", "--json"]
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 0
+    cap = capsys.readouterr()
+    out = json.loads(cap.out.strip().splitlines()[-1])
+    assert out["t_hours"] == 0.0
+    assert stop in out["warning"] and "start" in out["warning"]
+    warn = [x for x in cap.err.splitlines() if x.startswith("satdrag: warning:")]
+    assert len(warn) == 1 and stop in warn[0] and "already holds at the start" in warn[0]
+
+
+def test_no_warning_when_no_stop_holds_at_the_start(capsys):
+    assert main(["run", "paper-1", "--model", "analytic", "--json"]) == 0
+    cap = capsys.readouterr()
+    assert "warning" not in json.loads(cap.out.strip().splitlines()[-1])
+    assert "already holds" not in cap.err
