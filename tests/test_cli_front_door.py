@@ -200,3 +200,17 @@ def test_no_warning_when_no_stop_holds_at_the_start(capsys):
     cap = capsys.readouterr()
     assert "warning" not in json.loads(cap.out.strip().splitlines()[-1])
     assert "already holds" not in cap.err
+
+
+def test_compare_says_its_duration_difference_is_relative(monkeypatch, capsys):
+    from satdrag_jax import cli
+
+    class Fake:
+        def to_dict(self):
+            return {"status": "stopped", "t_hours": 10.0, "drp_km": -1.0, "e": 0.1,
+                    "revolutions": float("nan"), "in_validity": True, "lambda_p_min": 100.0}
+
+    monkeypatch.setattr(cli, "run", lambda sc, model: Fake())
+    assert main(["compare", "paper-1"]) == 0
+    out = capsys.readouterr().out
+    assert "rel dt vs exact" in out and "nan" not in out
