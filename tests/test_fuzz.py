@@ -205,7 +205,7 @@ def test_fuzzed_set_values(pairs, command, stubbed, capsys):
 # --- command lines -----------------------------------------------------------------------------
 
 WORDS = ["run", "compare", "figure", "scenarios", "show", "attitude", "sweep", "montecarlo",
-         "fit", "paper-1", "paper-2-raise", "attitude-resonance-1", "paper-fig1", "nowhere.toml",
+         "fit", "keys", "orbit", "vehicel", "--version", "vehicle.cxx=2", "paper-1", "paper-2-raise", "attitude-resonance-1", "paper-fig1", "nowhere.toml",
          "--model", "exact", "analytic", "magic", "--set", "orbit.e0=0.3", "stop.days=1",
          "--json", "--out", "x.csv", "x.parquet", "x.nc", "x.txt", "no/such/dir/x.csv",
          "--plot", "p.png", "p.jpg", "--grid", "atmosphere.H_km=15:25:3", "orbit.e0=0.3:0.4",
