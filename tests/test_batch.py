@@ -98,6 +98,7 @@ def test_stopped_members_cost_a_batch_nothing(monkeypatch):
     assert n_mixed <= n_low + n_high, (n_mixed, n_low, n_high)
 
 
+@pytest.mark.slow
 def test_gradients_of_lifetime_match_finite_differences_both_modes():
     """d t_stop / d(H, eps) on paper-1, where the stop falls near the centre of a perigee pass.
 
@@ -120,6 +121,7 @@ def test_gradients_of_lifetime_match_finite_differences_both_modes():
     np.testing.assert_allclose(fwd, fd, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_adaptive_exact_gradient_matches_finite_differences_and_collocation():
     """The exact model with solver.method = 'adaptive' (diffrax, forward-mode adjoint) is
     differentiable through ``as_function`` like the others: d t_stop / d(H, eps) on paper-1

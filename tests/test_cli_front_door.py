@@ -146,7 +146,10 @@ def _run_json(capsys, argv):
     return out
 
 
-@pytest.mark.parametrize("name", sd.builtin_names())
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.slow) if n.endswith("-msis") else n
+    for n in sd.builtin_names()
+])
 def test_show_round_trips_through_run(name, tmp_path, capsys):
     assert main(["show", name]) == 0
     text = capsys.readouterr().out

@@ -140,6 +140,7 @@ def _fit(obs, **kw):
     return sd.fit(obs, "kosmos482", **kw)
 
 
+@pytest.mark.slow
 def test_recovers_a_known_history_that_follows_the_solar_flux():
     """Data made with ln factor = 0.7 ln F10.7a (+ const) at the knots and TLE-sized noise,
     fitted without a penalty (so unbiased) and with the true noise as weights: every knot and

@@ -174,6 +174,7 @@ def _pull(res, true):
     return {k: (res.params[k] - v) / res.stderr[k] for k, v in true.items()}
 
 
+@pytest.mark.slow
 def test_synthetic_recovery_within_the_reported_uncertainty():
     """Laplace-model data (Kosmos 482 epochs, known H and eps, seeded noise) fitted with the
     same model and the true noise as weights: the known values lie within 3 standard errors

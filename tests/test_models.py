@@ -181,6 +181,7 @@ days = 2.0
 """
 
 
+@pytest.mark.slow
 def test_averaged_circular_orbit_and_lateral_force(tmp_path):
     # e0 = 0 exactly: the averaged system is smooth there; drag lowers p, e stays 0.
     path = tmp_path / "circular.toml"

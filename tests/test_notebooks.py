@@ -49,7 +49,9 @@ def test_committed_notebook_has_outputs_and_no_errors(name):
     assert first.startswith("sizes: full"), first
 
 
-@pytest.mark.parametrize("name", NOTEBOOKS)
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.slow) if n == "05_real_atmosphere" else n for n in NOTEBOOKS
+])
 def test_notebook_executes(name, tmp_path, monkeypatch):
     copy = tmp_path / f"{name}.ipynb"
     shutil.copyfile(NOTEBOOK_DIR / f"{name}.ipynb", copy)
