@@ -13,6 +13,7 @@ message names the field, the value given and what is allowed.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import numbers
 import tomllib
@@ -361,8 +362,6 @@ def suggest_keys(key: str, kinds=None) -> list[str]:
     (``atmosphere.H`` -> ``atmosphere.H_km``) and those ``difflib`` finds close
     (``vehicle.cxx`` -> ``vehicle.cx``); otherwise the closest of all dotted keys.
     """
-    import difflib
-
     key = str(key)
     section, dot, name = key.partition(".")
     if not dot:
@@ -431,7 +430,7 @@ def key_lines(section: str | None = None) -> list[str]:
         ScenarioError: for an unknown section.
     """
     if section is not None and section not in SCHEMA:
-        close = __import__("difflib").get_close_matches(str(section), list(SCHEMA), n=1)
+        close = difflib.get_close_matches(str(section), list(SCHEMA), n=1)
         hint = f"did you mean {close[0]}? " if close else ""
         raise ScenarioError(f"section {_name(section)!r}: unknown; {hint}sections: "
                             + ", ".join(SCHEMA))
@@ -483,8 +482,6 @@ def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, A
         if section in TOP_LEVEL:
             continue
         if section not in SCHEMA:
-            import difflib
-
             close = difflib.get_close_matches(str(section), list(SCHEMA), n=1, cutoff=0.6)
             hint = f"did you mean [{close[0]}]? " if close else ""
             raise ScenarioError(
