@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..atmosphere.laws import FactorHistory
-from ..atmosphere.space_weather import flux_history, space_weather_table
+from ..atmosphere.space_weather import flux_history, load_space_weather
 from ..scenario import ScenarioError
 
 DENSITY_SIGMA_PASSES = 16
@@ -237,8 +237,7 @@ def f107_81d(obs, t_days):
     x = offset + np.asarray(t_days) - 0.5  # day j's value holds at its centre, j + 0.5
     if x[-1] > flux.shape[0] - 1:
         return None, None
-    dates, rows = space_weather_table()
-    last_obs = max(d for d, r in zip(dates, rows) if r["type"] == "OBS")
+    last_obs = load_space_weather().last_observed.isoformat()
     when = obs.epoch[0] + (np.asarray(t_days) * 86400e6).astype("timedelta64[us]")
     observed = when < np.datetime64(last_obs) + np.timedelta64(1, "D")
     return np.interp(x, np.arange(flux.shape[0]), flux), observed
