@@ -21,7 +21,14 @@ from .decay import (
 )
 from .density_history import DensityHistory, default_smoothing
 from .least_squares import FitResult, LogTransform, least_squares, propagate_covariance
-from .observations import ObservationError, Observations, load_observations, read_csv, read_tle
+from .observations import (
+    ObservationError,
+    Observations,
+    load_observations,
+    read_csv,
+    read_omm,
+    read_tle,
+)
 from .timing import TimingResiduals, timing_residuals
 
 __all__ = [
@@ -41,6 +48,7 @@ __all__ = [
     "load_observations",
     "propagate_covariance",
     "read_csv",
+    "read_omm",
     "read_tle",
     "start_estimate",
     "timing_residuals",

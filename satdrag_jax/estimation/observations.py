@@ -40,6 +40,7 @@ __all__ = [
     "Observations",
     "load_observations",
     "read_csv",
+    "read_omm",
     "read_tle",
     "write_csv",
 ]
@@ -549,8 +550,117 @@ def _to_us(value: Any, where: str) -> np.datetime64:
 # --------------------------------------------------------------------------- common
 
 
+OMM_SUFFIXES = (".xml", ".json")
+"""Extensions of an OMM file; an OMM CSV (``.csv``) is told from the library's own by its header."""
+
+OMM_FIELDS = ("EPOCH", "MEAN_MOTION", "ECCENTRICITY")
+"""Header fields that mark a CSV file as OMM (CCSDS Orbit Mean-Elements Message)."""
+
+_OMM_DEFAULTS = {"CLASSIFICATION_TYPE": "U", "OBJECT_ID": "", "EPHEMERIS_TYPE": "0",
+                 "ELEMENT_SET_NO": "999", "REV_AT_EPOCH": "0", "BSTAR": "0",
+                 "MEAN_MOTION_DOT": "0", "MEAN_MOTION_DDOT": "0", "INCLINATION": "0",
+                 "RA_OF_ASC_NODE": "0", "ARG_OF_PERICENTER": "0", "MEAN_ANOMALY": "0"}
+
+
+def _omm_records(path: Path) -> list[dict]:
+    import json
+    import xml.etree.ElementTree as ET
+
+    suffix = path.suffix.lower()
+    text = _read_text(path)
+    if suffix == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ObservationError(f"{path}:{exc.lineno}: not JSON: {exc.msg}") from None
+        records = data if isinstance(data, list) else [data]
+        if not all(isinstance(r, dict) for r in records):
+            raise ObservationError(f"{path}: an OMM JSON file holds an object or a list of objects")
+        return [{k.upper(): (None if v is None else str(v)) for k, v in r.items()} for r in records]
+    if suffix == ".xml":
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError as exc:
+            raise ObservationError(f"{path}: not XML: {exc}") from None
+        out = []
+        for el in root.iter():  # namespaced or not: compare local names
+            if el.tag.rsplit("}", 1)[-1] == "segment":
+                out.append({f.tag.rsplit("}", 1)[-1]: (f.text or "").strip()
+                            for f in el.iter() if len(f) == 0})
+        return out
+    return [{k.strip().upper(): v for k, v in row.items() if k}
+            for row in csv.DictReader(text.splitlines())]
+
+
+def _omm_epoch(text: str) -> str:
+    """An OMM epoch as sgp4.omm parses it: no ``Z``, fractional seconds present."""
+    s = text.strip().removesuffix("Z").removesuffix("z")
+    return s if "." in s else s + ".000000"
+
+
+def read_omm(path: str | Path) -> Observations:
+    """Read a history of OMM (CCSDS Orbit Mean-Elements Message) records of one satellite.
+
+    The forms catalogues export: CSV (a header with ``EPOCH``, ``MEAN_MOTION``,
+    ``ECCENTRICITY``, ...), XML (namespaced or not; one ``segment`` per record) or JSON (an
+    object or a list of objects with the same field names). Each record initialises an SGP4
+    satellite (``sgp4.omm.initialize``), so ``e`` and ``a_km`` are taken as for a TLE
+    ([`read_tle`][satdrag_jax.estimation.observations.read_tle]): the mean eccentricity and the Brouwer mean semi-major axis.
+
+    Raises:
+        ObservationError: the file is missing or malformed, a record lacks a field, or the
+            records are of more than one satellite.
+    """
+    from sgp4 import omm
+
+    path = Path(path)
+    records = _omm_records(path)
+    if not records:
+        raise ObservationError(f"{path}: no OMM records")
+    epochs, e, a_km, catalogue = [], [], [], None
+    for k, rec in enumerate(records, 1):
+        missing = [f for f in (*OMM_FIELDS, "NORAD_CAT_ID") if not rec.get(f)]
+        if missing:
+            raise ObservationError(f"{path}: record {k}: no {', '.join(missing)}")
+        fields = {**_OMM_DEFAULTS, **{f: v for f, v in rec.items() if v not in (None, "")}}
+        fields["EPOCH"] = _omm_epoch(fields["EPOCH"])
+        if catalogue is None:
+            catalogue = fields["NORAD_CAT_ID"].strip()
+        elif fields["NORAD_CAT_ID"].strip() != catalogue:
+            raise ObservationError(f"{path}: record {k}: NORAD_CAT_ID {fields['NORAD_CAT_ID']} "
+                                   f"differs from the first record's ({catalogue}): a history "
+                                   "holds one satellite")
+        sat = Satrec()
+        try:
+            omm.initialize(sat, fields)
+        except (ValueError, KeyError) as exc:
+            raise ObservationError(f"{path}: record {k}: {exc}") from None
+        if sat.error or not (0.0 <= sat.ecco < 1.0) or not sat.a > 0.0:
+            raise ObservationError(f"{path}: record {k}: sgp4 rejects it "
+                                   f"({SGP4_ERRORS.get(sat.error, 'bad elements')})")
+        epochs.append(_parse_iso(fields["EPOCH"], f"{path}: record {k}: EPOCH"))
+        e.append(sat.ecco)
+        a_km.append(sat.a * sat.radiusearthkm)
+    return _assemble(np.array(epochs, dtype="datetime64[us]"), None, np.array(e), None,
+                     np.array(a_km), None, f"OMM {path.name}: catalogue {catalogue}",
+                     lambda k: f"{path}: record {k + 1}")
+
+
+def _is_omm_csv(path: Path) -> bool:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            head = fh.readline()
+    except (OSError, UnicodeDecodeError):
+        return False
+    names = {c.strip().strip('"').upper() for c in head.split(",")}
+    return all(f in names for f in OMM_FIELDS)
+
+
 def load_observations(path: str | Path) -> Observations:
-    """Read a TLE file (``.tle``, ``.txt``) or a CSV file (``.csv``), by its extension.
+    """Read a TLE file (``.tle``, ``.txt``), a CSV file (``.csv``) or OMM (``.csv``, ``.xml``, ``.json``).
+
+    By the extension; a ``.csv`` whose header has the OMM fields ([`OMM_FIELDS`][satdrag_jax.estimation.observations.OMM_FIELDS]) is read
+    as OMM ([`read_omm`][satdrag_jax.estimation.observations.read_omm]).
 
     Args:
         path: the file; [`read_tle`][satdrag_jax.estimation.observations.read_tle] or [`read_csv`][satdrag_jax.estimation.observations.read_csv] reads it.
@@ -565,13 +675,16 @@ def load_observations(path: str | Path) -> Observations:
     suffix = path.suffix.lower()
     if suffix in TLE_SUFFIXES:
         return read_tle(path)
+    if suffix in OMM_SUFFIXES or (suffix in CSV_SUFFIXES and _is_omm_csv(path)):
+        return read_omm(path)
     if suffix in CSV_SUFFIXES:
         return read_csv(path)
     if not path.exists():
         raise ObservationError(f"{path}: no such file")
     raise ObservationError(
         f"{path}: unknown extension {suffix or '(none)'!r}: use "
-        f"{'/'.join(TLE_SUFFIXES)} for TLE sets or {'/'.join(CSV_SUFFIXES)} for CSV"
+        f"{'/'.join(TLE_SUFFIXES)} for TLE sets, {'/'.join(CSV_SUFFIXES)} for CSV or "
+        f"{'/'.join(OMM_SUFFIXES)} for OMM"
     )
 
 
