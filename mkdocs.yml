@@ -90,6 +90,7 @@ nav:
   - The paper, equation by equation: paper.md
   - Atmosphere: atmosphere.md
   - Sweeps and Monte Carlo: studies.md
+  - Re-entry of a real object: reentry.md
   - Fitting an observed decay: fitting.md
   - Derivatives: differentiation.md
   - Motion about the centre of mass: attitude.md
@@ -105,6 +106,7 @@ nav:
       - Peers, quick run: benchmarks/results/peers-quick.md
       - Gradient cost: benchmarks/results/gradient_cost.md
       - Fit speed: benchmarks/results/fit_speed.md
+      - Re-entry hindcasts: benchmarks/results/reentry_hindcast.md
       - Monte Carlo speed: benchmarks/results/study_speed.md
   - Dependencies: dependencies.md
   - Notebooks:
@@ -123,6 +125,7 @@ nav:
       - Propagators: api/propagators.md
       - Studies: api/studies.md
       - Estimation: api/estimation.md
+      - Re-entry prediction: api/reentry.md
       - Control: api/control.md
       - Plotting: api/plotting.md
       - Command line: api/cli.md

@@ -19,7 +19,8 @@ The package, in the order the data flow:
 - [`satdrag_jax.runner`][satdrag_jax.runner] ([`run`][satdrag_jax.runner.run], [`run_batch`][satdrag_jax.runner.run_batch], [`as_function`][satdrag_jax.runner.as_function]) ->
   [`satdrag_jax.results`][satdrag_jax.results] ([`Result`][satdrag_jax.results.Result]);
 - [`satdrag_jax.studies`][satdrag_jax.studies] (sweeps, Monte Carlo), [`satdrag_jax.estimation`][satdrag_jax.estimation]
-  (observations, fits), [`satdrag_jax.control`][satdrag_jax.control] (lift schedules);
+  (observations, fits), [`satdrag_jax.reentry`][satdrag_jax.reentry] (re-entry prediction for real objects),
+  [`satdrag_jax.control`][satdrag_jax.control] (lift schedules);
 - [`satdrag_jax.plotting`][satdrag_jax.plotting] (figures) and [`satdrag_jax.cli`][satdrag_jax.cli] (the ``satdrag`` command).
 
 Units: the entry points that take a scenario take and return its units (km, hours or days,
@@ -39,11 +40,13 @@ from .estimation.observations import (
     Observations,
     load_observations,
     read_csv,
+    read_omm,
     read_tle,
 )
 from .estimation.timing import TimingResiduals, timing_residuals
 from .plotting.attitude import plot_phase_plane
 from .propagators.attitude import AttitudeRun, run_attitude
+from .reentry import ReentryPrediction, predict_reentry
 from .results import Result
 from .runner import MODELS, analytic_coverage, as_function, run, run_batch
 from .scenario import Scenario, ScenarioError, builtin_names, load_scenario
@@ -60,6 +63,7 @@ __all__ = [
     "FitResult",
     "ObservationError",
     "Observations",
+    "ReentryPrediction",
     "Result",
     "Scenario",
     "ScenarioError",
@@ -75,7 +79,9 @@ __all__ = [
     "monte_carlo",
     "optimize_control",
     "plot_phase_plane",
+    "predict_reentry",
     "read_csv",
+    "read_omm",
     "read_table",
     "read_tle",
     "run",

@@ -19,7 +19,7 @@ from mkdocs.plugins import event_priority
 from mkdocs.structure.files import File
 
 # Folders of the repository (relative to the folder of mkdocs.yml) and the files taken there.
-OUTSIDE = (("notebooks", "*.ipynb"), ("benchmarks/results", "*.md"))
+OUTSIDE = (("notebooks", "*.ipynb"), ("benchmarks/results", "*.md"), ("benchmarks/results", "*.png"))
 
 
 @event_priority(100)  # before mkdocs-jupyter's on_files (priority 0) wraps the notebooks

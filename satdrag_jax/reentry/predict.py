@@ -1,0 +1,539 @@
+"""When will it come down? A re-entry date with a window, from one object's element history.
+
+[`predict_reentry`][satdrag_jax.reentry.predict.predict_reentry] runs the method the hindcasts on ten re-entered objects measure
+(``benchmarks/reentry_hindcast.py``):
+
+1. **Data.** The sets up to the as-of date; the free decay after the last manoeuvre
+   ([`detect_manoeuvres`][satdrag_jax.reentry.manoeuvres.detect_manoeuvres]); an object still inside its operated band gets status
+   ``manoeuvring`` and no date.
+2. **A first fit** of ``ln B`` and the mean semi-major axis at the window's start to the sets
+   of the last [`BASE_WINDOW_DAYS`][satdrag_jax.reentry.predict.BASE_WINDOW_DAYS] (at least [`MIN_SETS`][satdrag_jax.reentry.predict.MIN_SETS]), ``e`` taken from the first set:
+   the averaged model under NRLMSIS with the space weather known on the as-of date, the
+   trailing 81-day mean F10.7 and Ap held after it. It gives a first remaining life ``T``.
+3. **The window that suits the horizon.** The fit is redone on the sets of the last
+   ``clip(WINDOW_FRACTION T, 1.5 d, 30 d)``: the product of B and the model density drifts
+   (season, local time, Cd, the flux proxy), so the most recent stretch, in proportion to
+   how far ahead one predicts, measures the bias where the prediction runs.
+4. **The ensemble**, one vmapped batch: members start at the last set from the fitted orbit
+   there; each draws ``ln B`` with the spread [`LN_B_SPREAD`][satdrag_jax.reentry.predict.LN_B_SPREAD] (the hindcasts' own scatter: the
+   fit's formal error is ten times smaller, since the misfit is systematic) and a future of the
+   solar flux and Ap, ``F81(as-of + k) = F81(as-of) F81(j + k) / F81(j)`` and
+   ``Ap81(as-of + k) = Ap81(j + k)`` for a past day ``j`` drawn from the file's rows before the
+   as-of date, whose whole path is known then. The spread of these futures grows with the
+   horizon as the file's own history says. A member that would have re-entered before the
+   as-of date is set to it: the object is known to be in orbit then.
+
+Nothing after the as-of date is seen: later sets are dropped and the space weather is read
+through [`SpaceWeather.known_before`][satdrag_jax.atmosphere.space_weather.SpaceWeather.known_before].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import time
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..atmosphere.space_weather import SpaceWeather, load_space_weather
+from ..constants import R_E_KM
+from ..estimation.observations import Observations, load_observations
+from .manoeuvres import Manoeuvre, detect_manoeuvres, free_decay_start
+from .model import (
+    ENSEMBLE_RTOL,
+    FIT_LANES,
+    REENTRY_PERIGEE_KM,
+    batch_function,
+    geomagnetic_log_factor,
+)
+
+BASE_WINDOW_DAYS = 30.0
+"""The first fit's span: the sets of the last 30 days before the as-of date."""
+
+MIN_SETS = 3
+"""Fewest sets in a fit: where the span holds fewer, the last three sets."""
+
+WINDOW_FRACTION = 0.25
+"""The final fit's span as a fraction of the first fit's remaining life..."""
+
+WINDOW_CLIP_DAYS = (1.5, 30.0)
+"""... clipped to this range, days."""
+
+LN_B_SPREAD = 0.12
+"""Standard deviation of ``ln B`` in the ensemble: the 90th percentile of
+``|ln(T_true / T_predicted)|`` of the central prediction over the hindcast cases, over 1.645
+(``python benchmarks/reentry_hindcast.py`` prints it, per object left out)."""
+
+HORIZON_DAYS = 3650.0
+"""Default horizon: a decay not over within ten years is reported as such."""
+
+FIT_SAMPLES = 64
+"""Sets used by one fit at most (evenly thinned beyond): one compiled shape for all."""
+
+LN_B_RANGE = (np.log(1e-4), np.log(1.0))
+"""``ln B`` (B in m^2/kg) a satellite can have: from a dense sphere to a sheet of foil. The fit
+starts from a scan over it and a result outside is refused."""
+
+STATUSES = ("predicted", "no_reentry_within_horizon", "manoeuvring", "insufficient_data")
+"""The outcomes of a prediction."""
+
+_UNIX_DAY0 = np.datetime64("1970-01-01T00:00:00", "us")
+
+
+class ReentryError(ValueError):
+    """Bad input to a re-entry prediction (the file, the as-of date, the options)."""
+
+
+@dataclasses.dataclass
+class ReentryPrediction:
+    """The outcome of [`predict_reentry`][satdrag_jax.reentry.predict.predict_reentry].
+
+    Attributes:
+        status: one of [`STATUSES`][satdrag_jax.reentry.predict.STATUSES].
+        as_of: the as-of time (UTC, ``datetime64[us]``).
+        reentry: the 5, 50 and 95 % re-entry times (``datetime64[us]``; NaT where the
+            quantile is beyond the horizon or there is no prediction).
+        remaining_days: the same as days after the as-of time (``inf`` beyond the horizon).
+        n: ensemble members.
+        used: the sets of the final fit: ``(first, last, count)``.
+        manoeuvres: the manoeuvres found up to the as-of date.
+        fit: what was fitted and how well (JSON-ready).
+        probability_before: ``{date: probability of re-entry before it}``.
+        members: each member's re-entry time, days after the as-of time (``inf``: beyond).
+        message: why there is no date, where there is none.
+        wall_s: seconds the prediction took.
+        plot_data: what [`plot_reentry`][satdrag_jax.plotting.reentry.plot_reentry] draws (observed decay, member histories).
+    """
+
+    status: str
+    as_of: np.datetime64
+    reentry: tuple = (None, None, None)
+    remaining_days: tuple = (None, None, None)
+    n: int = 0
+    used: tuple = (None, None, 0)
+    manoeuvres: list = dataclasses.field(default_factory=list)
+    fit: dict = dataclasses.field(default_factory=dict)
+    probability_before: dict = dataclasses.field(default_factory=dict)
+    members: np.ndarray | None = None
+    message: str = ""
+    wall_s: float = 0.0
+    plot_data: dict | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form: times as ISO 8601 UTC with ``Z``, days as floats (``null`` where none)."""
+        def q(values, conv):
+            return {k: conv(v) for k, v in zip(("p5", "p50", "p95"), values)}
+
+        return {
+            "status": self.status,
+            "as_of_utc": iso_utc(self.as_of),
+            "reentry_utc": q(self.reentry, iso_utc),
+            "remaining_days": q(self.remaining_days, _finite),
+            "probability_before": self.probability_before,
+            "n": self.n,
+            "used": {"first_utc": iso_utc(self.used[0]), "last_utc": iso_utc(self.used[1]),
+                     "count": int(self.used[2])},
+            "manoeuvres_utc": [iso_utc(m) for m in self.manoeuvres],
+            "fit": self.fit,
+            "message": self.message,
+            "wall_s": round(self.wall_s, 2),
+        }
+
+
+def _finite(v):
+    return None if v is None or not np.isfinite(v) else round(float(v), 4)
+
+
+def iso_utc(t) -> str | None:
+    """``datetime64`` as ``YYYY-MM-DDTHH:MM:SSZ`` (``None`` for NaT or ``None``)."""
+    if t is None or np.isnat(t):
+        return None
+    return str(np.datetime_as_string(np.datetime64(t, "s"), unit="s")) + "Z"
+
+
+def parse_utc(text, what: str = "as-of") -> np.datetime64:
+    """An ISO 8601 date or date-time (``Z`` or ``+00:00`` allowed; UTC) as ``datetime64[us]``.
+
+    Raises:
+        ReentryError: unreadable, or with a time zone other than UTC.
+    """
+    if isinstance(text, np.datetime64):
+        return text.astype("datetime64[us]")
+    if isinstance(text, datetime.datetime):
+        if text.tzinfo is not None:
+            text = text.astimezone(datetime.UTC).replace(tzinfo=None)
+        return np.datetime64(text, "us")
+    if isinstance(text, datetime.date):
+        return np.datetime64(text, "us")
+    s = str(text).strip()
+    try:
+        d = datetime.datetime.fromisoformat(s.replace("Z", "+00:00") if s.endswith("Z") else s)
+    except ValueError:
+        raise ReentryError(f"{what} = {s!r}: not an ISO 8601 date or date-time "
+                           "(e.g. 2025-01-02 or 2025-01-02T12:00:00Z)") from None
+    if d.tzinfo is not None:
+        if d.utcoffset() != datetime.timedelta(0):
+            raise ReentryError(f"{what} = {s!r}: give the time in UTC (Z)")
+        d = d.replace(tzinfo=None)
+    return np.datetime64(d, "us")
+
+
+def days_since_unix(t) -> np.ndarray:
+    """``datetime64`` to float days since 1970-01-01T00:00 UTC."""
+    return (np.asarray(t, dtype="datetime64[us]") - _UNIX_DAY0) / np.timedelta64(86_400_000_000, "us")
+
+
+def from_days(d: float) -> np.datetime64:
+    """Float days since 1970-01-01 to ``datetime64[us]``."""
+    return _UNIX_DAY0 + np.timedelta64(round(d * 86_400_000_000), "us")
+
+
+_ORDINAL_1970 = datetime.date(1970, 1, 1).toordinal()
+
+
+@dataclasses.dataclass
+class _Weather:
+    """The space weather known at the as-of date, on a daily grid from day 0."""
+
+    day0: int           # days since 1970 of grid day 0 (00:00 UT)
+    f81: np.ndarray     # known trailing means up to the as-of day, then held, per grid day
+    ap81: np.ndarray
+    past_f81: np.ndarray  # the file's whole trailing series before the as-of day
+    past_ap81: np.ndarray
+    known_days: int     # grid days that were observed
+
+
+def _weather(sw: SpaceWeather, as_of_days: float, day0: int, n_days: int) -> _Weather:
+    as_of_date = datetime.date.fromordinal(int(np.floor(as_of_days)) + _ORDINAL_1970)
+    day, _, _, f81, ap81 = sw.known_before(as_of_date)
+    grid = day0 + np.arange(n_days)  # days since 1970
+    days = day - _ORDINAL_1970
+    if grid[0] < days[0]:
+        raise ReentryError(f"the space weather starts {sw.first_date}, after the data used "
+                           f"({datetime.date.fromordinal(int(grid[0]) + _ORDINAL_1970)})")
+    known = grid <= days[-1]
+    idx = np.clip(grid - days[0], 0, days.size - 1)
+    return _Weather(day0, np.where(known, f81[idx], f81[-1]), np.where(known, ap81[idx], ap81[-1]),
+                    f81, ap81, int(known.sum()))
+
+
+def _futures(w: _Weather, n: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` futures of the daily F81 and Ap81 on the grid (see the module's step 4)."""
+    k_future = np.arange(w.f81.size) - w.known_days + 1  # 1 on the first unknown day
+    lag = np.clip(k_future, 0, None)
+    past = w.past_f81.size
+    max_lag = int(min(lag.max(), past - 82 - 365))  # leave a year of starts at least
+    lag = np.minimum(lag, max_lag)
+    j = rng.integers(81, past - max_lag - 1, size=n)
+    ratio = w.past_f81[j[:, None] + lag[None, :]] / w.past_f81[j[:, None]]
+    known = k_future <= 0
+    f = np.where(known, w.f81, w.past_f81[-1] * ratio)
+    a = np.where(known, w.ap81, w.past_ap81[j[:, None] + lag[None, :]])
+    return f, a
+
+
+class _Fitter:
+    """Least squares of ``(ln B, a0)`` against the sets' mean semi-major axis, on one batch.
+
+    Levenberg-Marquardt with central-difference Jacobians: each iteration evaluates, in one
+    call of the fit's batch, twelve trial steps (damping from 1e-6 to 1e5 times the
+    diagonal) together with the stencil of each, so the accepted step comes with its
+    Jacobian. Differences of ``STEP`` are far above the adaptive solver's noise (``rtol`` 1e-7
+    of ``a``: under a metre) and far below the curvature's scale.
+    """
+
+    STEP = np.array([0.02, 0.05])  # ln B, a0 (km)
+    DAMPING = np.logspace(-6, 5, 12)
+
+    def __init__(self, t, a, e0, start, weather, lnf):
+        n = t.size
+        if n > FIT_SAMPLES:
+            keep = np.unique(np.linspace(0, n - 1, FIT_SAMPLES).round().astype(int))
+            t, a, n = t[keep], a[keep], keep.size
+        self.n = n
+        ts = np.full(FIT_SAMPLES, t[-1] - t[0])  # after the start, the first set
+        ts[:n] = t - t[0]
+        self.a_obs = np.full(FIT_SAMPLES, a[-1])
+        self.a_obs[:n] = a
+        self.w = (np.arange(FIT_SAMPLES) < n).astype(np.float64)
+        lanes = (FIT_LANES, weather.f81.size)
+        self.args = (e0, jnp.broadcast_to(jnp.asarray(weather.f81), lanes),
+                     jnp.broadcast_to(jnp.asarray(lnf), lanes), start, jnp.asarray(ts))
+        self.fn = batch_function(False)
+        self.t_span = float(ts[-1])
+
+    def run(self, xs, stop_days=None):
+        """``a`` at the sets, end time and re-entry flag of up to FIT_LANES parameter pairs."""
+        xs = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
+        k = xs.shape[0]
+        full = np.concatenate([xs, np.repeat(xs[:1], FIT_LANES - k, axis=0)])
+        stop = self.t_span + 0.01 if stop_days is None else stop_days
+        a, e, t_end, hit = self.fn(jnp.asarray(full[:, 0]), jnp.asarray(full[:, 1]), *self.args,
+                                   stop)
+        self.last_e = np.asarray(e)[:k]
+        return np.asarray(a)[:k], np.asarray(t_end)[:k], np.asarray(hit)[:k]
+
+    def residuals(self, a):
+        # a run that re-enters before a set is far from it, not undefined
+        return (np.where(np.isnan(a), R_E_KM + REENTRY_PERIGEE_KM, a) - self.a_obs) * self.w
+
+    def scan(self, a0):
+        """The ``ln B`` of [`LN_B_RANGE`][satdrag_jax.reentry.predict.LN_B_RANGE]'s 64-point grid that fits best, ``a0`` fixed."""
+        grid = np.linspace(*LN_B_RANGE, FIT_LANES)
+        a, _, _ = self.run(np.stack([grid, np.full(FIT_LANES, a0)], axis=1))
+        sse = np.sum(self.residuals(a) ** 2, axis=1)
+        return np.array([grid[int(np.nanargmin(sse))], a0])
+
+    def stencils(self, xs):
+        """Residuals and central-difference Jacobians at each of ``xs`` (at most 12)."""
+        pts = [np.array(x) + d for x in xs
+               for d in ([0, 0], [self.STEP[0], 0], [-self.STEP[0], 0], [0, self.STEP[1]],
+                         [0, -self.STEP[1]])]
+        a, _, _ = self.run(np.array(pts))
+        r = self.residuals(a).reshape(len(xs), 5, -1)
+        jac = np.stack([(r[:, 1] - r[:, 2]) / (2 * self.STEP[0]),
+                        (r[:, 3] - r[:, 4]) / (2 * self.STEP[1])], axis=-1)
+        return r[:, 0], jac
+
+    def fit(self, x0, iterations=20):
+        x = np.asarray(x0, dtype=np.float64)
+        (r,), (jac,) = self.stencils([x])
+        cost = float(np.sum(r**2))
+        for _ in range(iterations):
+            h, g = jac.T @ jac, jac.T @ r
+            trials = []
+            for lam in self.DAMPING:
+                dx = -np.linalg.solve(h + lam * np.diag(np.diag(h) + 1e-12), g)
+                dx[0] = np.clip(dx[0], -0.5, 0.5)  # ln B: at most a factor 1.6 per step
+                trials.append(x + dx)
+            rs, jacs = self.stencils(trials)
+            costs = np.sum(rs**2, axis=1)
+            best = int(np.nanargmin(np.where(np.isfinite(costs), costs, np.inf)))
+            if not costs[best] < cost:
+                break
+            done = cost - costs[best] < 1e-9 * cost + 1e-12
+            x, r, jac, cost = trials[best], rs[best], jacs[best], float(costs[best])
+            if done:
+                break
+        r, jac = r[:self.n], jac[:self.n]
+        s2 = cost / max(self.n - 2, 1)
+        cov = s2 * np.linalg.pinv(jac.T @ jac)
+        rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if self.n > 4 and np.std(r) > 0 else 0.0
+        return x, cov, float(np.sqrt(s2)), float(np.clip(rho, 0.0, 0.98))
+
+
+def _select(t, t_from, t_last, span):
+    """Indices of the sets in ``[max(t_from, t_last - span), t_last]``, at least ``MIN_SETS``."""
+    idx = np.flatnonzero(t >= t_from)
+    keep = idx[t[idx] >= t_last - span]
+    return keep if keep.size >= MIN_SETS else idx[-MIN_SETS:]
+
+
+def load_history(obs) -> Observations:
+    """An [`Observations`][satdrag_jax.estimation.observations.Observations] from a path (TLE, CSV, OMM) or one already read."""
+    if isinstance(obs, Observations):
+        return obs
+    return load_observations(Path(obs))
+
+
+def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 1000,
+                    seed: int = 0, before=(), horizon_days: float = HORIZON_DAYS,
+                    ln_b_spread: float = LN_B_SPREAD, plot_data: bool = False,
+                    progress=None) -> ReentryPrediction:
+    """Predict when one object re-enters, with a 5-95 % window, as one could have on ``as_of``.
+
+    Args:
+        observations: the object's history: a path (TLE ``.tle``/``.txt``, the library's CSV,
+            OMM as CSV, XML or JSON) or [`Observations`][satdrag_jax.estimation.observations.Observations] with UTC epochs.
+        as_of: predict as on this UTC date-time (ISO 8601 string, ``datetime``,
+            ``datetime64``): later sets and space weather are not used. Default: the last
+            set's epoch.
+        space_weather: the SW-All.csv to use (path or [`SpaceWeather`][satdrag_jax.atmosphere.space_weather.SpaceWeather]); default: the lookup
+            of [`locate_space_weather`][satdrag_jax.atmosphere.space_weather.locate_space_weather].
+        n: ensemble members (at least 20).
+        seed: seed of the ensemble's draws.
+        before: dates whose probability of re-entry before them is reported.
+        horizon_days: a decay not over this long after the as-of date counts as beyond it.
+        ln_b_spread: the ensemble's standard deviation of ``ln B``.
+        plot_data: also sample member histories for [`plot_reentry`][satdrag_jax.plotting.reentry.plot_reentry].
+        progress: ``callable(str)`` told each step, or ``None``.
+
+    Returns:
+        A [`ReentryPrediction`][satdrag_jax.reentry.predict.ReentryPrediction]; its status says whether there is a date.
+
+    Raises:
+        ReentryError: bad arguments, or a history that is not one object's decay
+            (eccentricity 0.9 or more, no UTC epochs).
+        ObservationError: an unreadable history file.
+        SpaceWeatherError: no space-weather file, or one that does not cover the dates.
+    """
+    wall0 = time.perf_counter()
+    say = progress or (lambda _msg: None)
+    if int(n) < 20:
+        raise ReentryError(f"n = {n}: at least 20 members are needed for a 5-95 % window")
+    if not horizon_days > 0:
+        raise ReentryError(f"horizon_days = {horizon_days}: must be positive")
+    obs = load_history(observations)
+    if not obs.has_epochs:
+        raise ReentryError(f"{obs.source}: the history needs UTC epochs, not only t_days")
+    if np.any(obs.e >= 0.9):
+        raise ReentryError(f"{obs.source}: eccentricity {float(obs.e.max()):.3f}: the method covers "
+                           "e in [0, 0.9)")
+    sw = load_space_weather(space_weather)
+    before_t = [parse_utc(b, "before") for b in before]
+    t_all = days_since_unix(obs.epoch)
+    as_of_t = parse_utc(as_of) if as_of is not None else obs.epoch[-1]
+    t_as_of = float(days_since_unix(as_of_t))
+    keep = t_all <= t_as_of + 1e-9
+    t, a, e, hp = t_all[keep], obs.a_km[keep], obs.e[keep], obs.hp_km[keep]
+    out = ReentryPrediction("insufficient_data", as_of_t, n=int(n))
+    if t.size < MIN_SETS:
+        out.message = f"{t.size} sets before the as-of date; at least {MIN_SETS} are needed"
+        return _finish(out, wall0)
+
+    say("looking for manoeuvres")
+    events = detect_manoeuvres(t, a, hp)
+    out.manoeuvres = [from_days(m.t_days) for m in events]
+    free = free_decay_start(events, t_as_of, float(a[-1]))
+    if free is None:
+        last = events[-1]
+        out.status = "manoeuvring"
+        out.message = (f"the history shows a manoeuvre ({last.kind}) on {iso_utc(from_days(last.t_days))} "
+                       "and the object is still in the band it was kept in: it is operated, and a "
+                       "free-decay date would mean nothing")
+        return _finish(out, wall0)
+    usable = np.flatnonzero(t >= free)
+    if usable.size < MIN_SETS:
+        # a manoeuvre inside the span the prediction needs: no decay to fit after it
+        out.status = "manoeuvring"
+        out.message = (f"a manoeuvre ({events[-1].kind}) on {iso_utc(from_days(events[-1].t_days))} "
+                       f"leaves {usable.size} sets after it, and a free decay needs {MIN_SETS}")
+        return _finish(out, wall0)
+
+    horizon = float(horizon_days)
+    first_fit = _select(t, free, t[-1], BASE_WINDOW_DAYS)
+    day0 = int(np.floor(t[first_fit[0]])) - 1
+    # the grid covers the data and a first stretch of the future; the law holds its ends
+    n_days = _pad(int(np.ceil(t_as_of - day0)) + 120)
+    weather = _weather(sw, t_as_of, day0, n_days)
+    lnf = geomagnetic_log_factor(weather.f81, weather.ap81)
+
+    def fitted(idx, x0=None):
+        fitter = _Fitter(t[idx], a[idx], float(e[idx[0]]), t[idx[0]] - day0, weather, lnf)
+        x, cov, rms, rho = fitter.fit(fitter.scan(float(a[idx[0]])) if x0 is None else x0)
+        _, t_end, hit = fitter.run([x], horizon)
+        return fitter, x, cov, rms, rho, t[idx[0]] + float(t_end[0]), bool(hit[0])
+
+    say(f"fitting the last {BASE_WINDOW_DAYS:g} days ({first_fit.size} sets)")
+    first = fitted(first_fit)
+    x1, t_end1 = first[1], first[5]
+    remaining1 = max(t_end1 - t_as_of, 0.5)
+    span = float(np.clip(WINDOW_FRACTION * remaining1, *WINDOW_CLIP_DAYS))
+    final = _select(t, free, t[-1], span)
+    say(f"fitting the last {span:.1f} days ({final.size} sets)")
+    a_start = float(np.interp(t[final[0]], t[first_fit], a[first_fit]))
+    if np.array_equal(final, first_fit):  # the same sets: the same fit
+        fitter, x, cov, rms, rho, t_end, reentered = first
+    else:
+        fitter, x, cov, rms, rho, t_end, reentered = fitted(
+            final, (x1[0], a_start) if final[0] >= first_fit[0] else None)
+    n_fit = fitter.n
+    out.used = (obs.epoch[keep][final[0]], obs.epoch[keep][final[-1]], final.size)
+    sd_fit = float(np.sqrt(max(cov[0, 0], 0.0) * (1 + rho) / (1 - rho)))
+    out.fit = {
+        "ballistic_coefficient_m2_kg": float(np.exp(x[0])),
+        "ln_b_sd_fit": sd_fit,
+        "ln_b_spread": float(ln_b_spread),
+        "a0_km": float(x[1]),
+        "e0": float(e[final[0]]),
+        "rms_m": 1e3 * rms,
+        "residual_lag1_correlation": rho,
+        "window_days": span,
+        "sets": int(n_fit),
+        "central_reentry_utc": iso_utc(from_days(t_end)) if reentered else None,
+        "f107_81d_as_of": float(weather.past_f81[-1]),
+        "ap_81d_as_of": float(weather.past_ap81[-1]),
+        "density": "NRLMSIS 2.1 global mean",
+        "space_weather": sw.describe(),
+    }
+    if not LN_B_RANGE[0] <= x[0] <= LN_B_RANGE[1]:
+        out.message = (f"the fitted ballistic coefficient {np.exp(x[0]):.3g} m^2/kg is outside "
+                       f"{np.exp(LN_B_RANGE[0]):g}-{np.exp(LN_B_RANGE[1]):g}: the data do not "
+                       "determine the decay")
+        return _finish(out, wall0)
+    remaining = t_end - t_as_of
+    recent = max(3.0, remaining / 3.0) if reentered else 3.0
+    if t_as_of - t[-1] > recent and reentered:
+        out.message = (f"the last set ({iso_utc(obs.epoch[keep][-1])}) is {t_as_of - t[-1]:.1f} days "
+                       f"before the as-of date: a prediction {remaining:.1f} days ahead needs one "
+                       f"within {recent:.1f} days")
+        return _finish(out, wall0)
+
+    # the ensemble, started at the last set from the fitted orbit there
+    say(f"running the ensemble ({n} members)")
+    t1 = float(t[final[-1]])
+    future = remaining if reentered else horizon
+    n_days = _pad(int(np.ceil(t_as_of - day0 + min(horizon, 2.0 * future + 30.0))) + 2)
+    weather = _weather(sw, t_as_of, day0, n_days)
+    lnf = geomagnetic_log_factor(weather.f81, weather.ap81)
+    a_fit, _, _ = fitter.run([x])
+    a1, e1 = float(a_fit[0, n_fit - 1]), float(fitter.last_e[0, n_fit - 1])
+    rng = np.random.default_rng(seed)
+    f_paths, ap_paths = _futures(weather, int(n), rng)
+    lnf_paths = geomagnetic_log_factor(f_paths, ap_paths)
+    sd = float(np.hypot(ln_b_spread, sd_fit))
+    ln_b = x[0] + sd * rng.standard_normal(int(n))
+    _, _, ends, hit = batch_function(True, ENSEMBLE_RTOL)(jnp.asarray(ln_b), a1, e1, jnp.asarray(f_paths),
+                                           jnp.asarray(lnf_paths), t1 - day0, jnp.zeros(2),
+                                           horizon - (t1 - t_as_of))
+    ends = np.where(np.asarray(hit), t1 + np.asarray(ends), np.inf)
+    members = np.maximum(ends, t_as_of) - t_as_of
+    out.members = members
+    q = np.quantile(members, [0.05, 0.5, 0.95])
+    out.remaining_days = tuple(float(v) for v in q)
+    out.reentry = tuple(from_days(t_as_of + v) if np.isfinite(v) else np.datetime64("NaT")
+                        for v in q)
+    out.probability_before = {iso_utc(b): float(np.mean(members < days_since_unix(b) - t_as_of))
+                              for b in before_t}
+    out.fit["ln_b_sd_ensemble"] = sd
+    if np.isfinite(q[1]):
+        out.status = "predicted"
+    else:
+        out.status = "no_reentry_within_horizon"
+        out.message = f"more than half the members stay up beyond {horizon:g} days"
+    if plot_data:
+        out.plot_data = _plot_data(obs, keep, final, free, t_as_of, ln_b, a1, e1, f_paths,
+                                   lnf_paths, t1, day0, members, horizon)
+    return _finish(out, wall0)
+
+
+def _pad(n_days: int) -> int:
+    """Round a grid length up to a multiple of 256 days: fewer distinct compiled shapes."""
+    return int(-(-n_days // 256) * 256)
+
+
+def _plot_data(obs, keep, final, free, t_as_of, ln_b, a1, e1, f_paths, lnf_paths, t1, day0,
+               members, horizon):
+    m = min(ln_b.size, 200)
+    end = t_as_of + float(np.nanquantile(np.where(np.isfinite(members), members, np.nan), 0.99)
+                          if np.isfinite(members).any() else horizon)
+    grid = np.linspace(0.0, max(end - t1, 0.1) * 1.02, 160)
+    a, e, _, _ = batch_function(True, ENSEMBLE_RTOL)(jnp.asarray(ln_b[:m]), a1, e1, jnp.asarray(f_paths[:m]),
+                                      jnp.asarray(lnf_paths[:m]), t1 - day0, jnp.asarray(grid),
+                                      horizon)
+    hp = np.asarray(a) * (1.0 - np.asarray(e)) - R_E_KM
+    t_obs = days_since_unix(obs.epoch[keep])
+    return {"t_obs": t_obs, "hp_obs": obs.hp_km[keep], "used": t_obs[final],
+            "hp_used": obs.hp_km[keep][final], "free_from": free, "t_as_of": t_as_of,
+            "t_members": t1 + grid, "hp_members": hp, "members": members}
+
+
+def _finish(out: ReentryPrediction, wall0: float) -> ReentryPrediction:
+    out.wall_s = time.perf_counter() - wall0
+    return out
+
+
+__all__ = ["STATUSES", "Manoeuvre", "ReentryError", "ReentryPrediction", "predict_reentry"]
