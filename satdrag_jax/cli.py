@@ -494,13 +494,18 @@ def _fit_summary(res):
             f"model {res.model}: {res.message}")
     lines = [head]
     for k, v in res.params.items():
-        lines.append(f"  {k:24s} {v:.6g} +- {res.stderr[k]:.2g}")
+        why = (res.undetermined or {}).get(k)
+        lines.append(f"  {k:24s} {v:.6g} +- {res.stderr[k]:.2g}"
+                     + ("" if why is None else f"   UNDETERMINED: {why}"))
     lines.append(f"  rms misfit               e {res.rms['e']:.3g}, perigee {res.rms['hp_km']:.3g} km")
     lines.append(f"  iterations               {res.iterations}")
     alt = res.scenario["stop.perigee_altitude_km"]
     if res.predicted_reentry_utc:
         lines.append(f"  re-entry (perigee {alt:g} km) {res.predicted_reentry_utc} "
                      f"+- {res.reentry_stderr_days:.2g} days")
+    elif res.undetermined:
+        lines.append(f"  re-entry (perigee {alt:g} km) withheld: the data do not determine "
+                     + ", ".join(res.undetermined))
     elif res.reentry_days == res.reentry_days:  # no absolute epochs, but a time
         lines.append(f"  re-entry (perigee {alt:g} km) {res.reentry_days:.2f} days after the last")
     else:
@@ -563,7 +568,11 @@ def _cmd_fit(args):
         print(_fit_summary(res))
         if args.plot is not None:
             print(f"  plot                     {args.plot}")
-    return 0 if res.converged else 1
+    if res.undetermined:
+        print("satdrag: fit unreliable: the data do not determine "
+              + "; ".join(f"{k} ({why})" for k, why in res.undetermined.items())
+              + ": no re-entry date", file=sys.stderr)
+    return 0 if res.reliable else 1
 
 
 def _whole_number(minimum, too_small):

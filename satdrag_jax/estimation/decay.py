@@ -15,6 +15,7 @@ import time
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -50,10 +51,12 @@ from .model import (
     CURVE_POINTS,
     EPOCH_WEIGHTS,
     OBSERVED,
+    Transform,
     curve_function,
     evaluate_curve,
+    fit_range,
+    natural_value,
     observation_weights,
-    positive_key,
     residual_function,
     to_value,
 )
@@ -123,6 +126,9 @@ class DecayFit(NamedTuple):
             the observation times. ``t_days`` in days, ``hp_km`` in km, ``e`` nondimensional.
         density_history: the fitted density factor in time ([`DensityHistory`][satdrag_jax.estimation.density_history.DensityHistory]), or
             ``None`` when not fitted.
+        undetermined: the fitted keys the data do not determine, each with the reason
+            ([`undetermined`][satdrag_jax.estimation.decay.undetermined]); empty when all are. With any, no re-entry is
+            predicted (``predicted_reentry_utc`` ``None``, the reason in ``message``).
     """
 
     params: dict
@@ -142,6 +148,12 @@ class DecayFit(NamedTuple):
     observations: Any
     curves: dict
     density_history: DensityHistory | None = None
+    undetermined: dict | None = None
+
+    @property
+    def reliable(self) -> bool:
+        """Whether the fit converged and the data determine every fitted key."""
+        return bool(self.converged) and not self.undetermined
 
     def to_dict(self) -> dict:
         """Plain, JSON-serialisable summary (the curves and the observations left out;
@@ -158,6 +170,8 @@ class DecayFit(NamedTuple):
             "sigma": dict(self.sigma),
             "iterations": self.iterations,
             "converged": self.converged,
+            "undetermined": dict(self.undetermined or {}),
+            "reliable": self.reliable,
             "message": self.message,
             "wall_s": self.wall_s,
             "predicted_reentry_utc": self.predicted_reentry_utc,
@@ -343,6 +357,7 @@ def fit(
         observations=obs,
         curves=curves,
         density_history=history,
+        undetermined=dict(est.undetermined),
     )
 
 
@@ -358,7 +373,7 @@ class _Problem(NamedTuple):
     keys: tuple[str, ...]
     values: dict[str, float]
     value0: np.ndarray
-    is_log: np.ndarray
+    transform: Transform
     model: str
 
 
@@ -401,6 +416,7 @@ class _Estimate(NamedTuple):
     correlation: np.ndarray
     cov_x: np.ndarray
     n_eff: float
+    undetermined: dict
 
 
 def _check_arguments(obs: Observations, keys: tuple[str, ...], model: str, epoch_weights: str,
@@ -467,11 +483,8 @@ def _problem(obs: Observations, scenario, keys: tuple[str, ...], model: str, sta
     prepared = prepare(sc, keys, model)
     values = {**prepared.fixed, **prepared.base}
     value0 = np.array([values[k] for k in keys])
-    is_log = np.array([positive_key(k) for k in keys])
-    for k, v, lg in zip(keys, value0, is_log):
-        if lg and not v > 0.0:
-            raise ScenarioError(f"{k} = {v!r}: a fitted {k} must start positive")
-    return _Problem(prepared.scenario, prepared.config, keys, values, value0, is_log, model)
+    transform = Transform.of(keys, value0)
+    return _Problem(prepared.scenario, prepared.config, keys, values, value0, transform, model)
 
 
 def _solve(problem: _Problem, obs: Observations, w: np.ndarray, sigma: dict | None,
@@ -492,7 +505,7 @@ def _solve(problem: _Problem, obs: Observations, w: np.ndarray, sigma: dict | No
 
     def solve(x0, s):
         sw = jnp.sqrt(jnp.asarray(w))
-        args = (values_j, jnp.asarray(problem.value0), jnp.asarray(problem.is_log), t_hours,
+        args = (values_j, problem.transform.arrays(), t_hours,
                 jnp.asarray(obs.e), jnp.asarray(obs.hp_km), sw / s[0], sw / s[1], *history_args)
         return least_squares(residual, x0, args=args, max_iter=max_iter, tol=tol)
 
@@ -523,17 +536,104 @@ def _solve(problem: _Problem, obs: Observations, w: np.ndarray, sigma: dict | No
 
 def _estimate(problem: _Problem, sol: _Solution, w: np.ndarray) -> _Estimate:
     """The fitted values, their standard errors and correlations (delta method through the
-    log transform)."""
+    transform), and the keys the data do not determine ([`undetermined`][satdrag_jax.estimation.decay.undetermined])."""
     n_keys = len(problem.keys)
     cov_x, n_eff = _weighted_covariance(sol.result, np.tile(w, 2))
-    fitted = to_value(sol.x[:n_keys], problem.value0, problem.is_log)
-    jac_v = np.where(problem.is_log, fitted,
-                     np.where(problem.value0 != 0.0, np.abs(problem.value0), 1.0))
+    x = sol.x[:n_keys]
+    tr = problem.transform
+    fitted = np.asarray(to_value(x, tr))
+    # The transform is elementwise: one tangent of ones gives every dv/dx.
+    jac_v = np.asarray(jax.jvp(lambda z: to_value(z, tr), (jnp.asarray(x),),
+                               (jnp.ones(n_keys),))[1])
     cov_v = jac_v[:, None] * cov_x[:n_keys, :n_keys] * jac_v[None, :]
     err = np.sqrt(np.diag(cov_v))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov_v / (err[:, None] * err[None, :])
-    return _Estimate(fitted, err, corr, cov_x, n_eff)
+    flags = undetermined(problem.keys, fitted, err, tr, sol.result, jac_v)
+    return _Estimate(fitted, err, corr, cov_x, n_eff, flags)
+
+
+RANGE_SPREAD = 1.0 / np.sqrt(12.0)
+"""Standard deviation of a uniform distribution over a range, as a fraction of its width:
+what the physical range alone says of a parameter. Data that leave a larger standard error
+say less than the range does."""
+
+
+BOUND_SIGMAS = 2.0
+"""Standard errors within which a bound makes a parameter undetermined: its 95 % interval
+(about 2 sigma) crosses what physics allows, so the bound, not the data, sets it."""
+
+
+def undetermined(keys, fitted, stderr, transform: Transform, result: FitResult,
+                 jac_v: np.ndarray) -> dict[str, str]:
+    """The fitted keys the data do not determine, each with the reason.
+
+    A key is undetermined when
+
+    - its standard error is not finite;
+    - the Jacobian is rank-deficient (condition at least ``1/sqrt(machine eps)``, where the
+      covariance keeps no digit) in a direction that moves it by more than an equal share
+      (the squared component of a null right-singular vector above ``1/n``);
+    - bounded ([`FIT_RANGES`][satdrag_jax.estimation.model.FIT_RANGES]), its standard error in the natural variable ``u``
+      (``ln value`` for a positive key) is at least [`RANGE_SPREAD`][satdrag_jax.estimation.decay.RANGE_SPREAD] of the range of ``u``:
+      the data say less about it than the range alone;
+    - bounded, a bound lies within [`BOUND_SIGMAS`][satdrag_jax.estimation.decay.BOUND_SIGMAS] standard errors of it, or the
+      Gauss-Newton step from the solution (the data's own pull, ignoring the bound) would
+      take it past a bound: the bound, not the data, holds it.
+
+    Args:
+        keys: the fitted keys. fitted, stderr: their values and standard errors.
+        transform: their [`Transform`][satdrag_jax.estimation.model.Transform]. result: the last
+            [`FitResult`][satdrag_jax.estimation.least_squares.FitResult] (its Jacobian in the fit variables).
+        jac_v: ``dvalue/dx`` of each key at the solution.
+
+    Returns:
+        ``{key: reason}``, empty when every key is determined.
+    """
+    jac = np.asarray(result.jacobian)
+    r = np.asarray(result.residual)
+    out: dict[str, str] = {}
+    finite = np.all(np.isfinite(jac)) and np.all(np.isfinite(r))
+    null = np.zeros(jac.shape[1])
+    step = np.full(jac.shape[1], np.nan)
+    if finite:
+        norms = np.linalg.norm(jac, axis=0)
+        js = jac / np.where(norms > 0.0, norms, 1.0)
+        _, sv, vt = np.linalg.svd(js, full_matrices=False)
+        small = (sv < sv[0] * np.sqrt(np.finfo(float).eps)) | (norms == 0.0)[: sv.shape[0]]
+        null = np.sum(vt[small] ** 2, axis=0) if np.any(small) else null
+        step = np.linalg.lstsq(jac, -r, rcond=None)[0]
+    u = natural_value(fitted, transform)
+    # du/dv: 1/v for a log key; sigma_u and the step in u follow by the chain rule.
+    du_dv = np.where(transform.is_log, 1.0 / np.where(fitted != 0.0, fitted, 1.0), 1.0)
+    sigma_u = stderr * np.abs(du_dv)
+    for j, k in enumerate(keys):
+        if transform.bounded[j] and jac_v[j] == 0.0:  # saturated: the value is a bound
+            lo_v, hi_v = fit_range(k)
+            end = lo_v if u[j] - transform.lo[j] < transform.hi[j] - u[j] else hi_v
+            out[k] = f"at the bound {end:g} of its physical range ({lo_v:g}, {hi_v:g})"
+            continue
+        if not np.isfinite(stderr[j]):
+            out[k] = "no finite standard error"
+            continue
+        if null[j] > 1.0 / jac.shape[1]:
+            out[k] = "the Jacobian is rank-deficient in a direction that moves it"
+            continue
+        if not transform.bounded[j]:
+            continue
+        lo, hi = transform.lo[j], transform.hi[j]
+        width = hi - lo
+        lo_v, hi_v = fit_range(k)
+        if sigma_u[j] >= RANGE_SPREAD * width:
+            out[k] = (f"its standard error ({stderr[j]:.3g}) says less than its physical range "
+                      f"({lo_v:g}, {hi_v:g}) alone")
+            continue
+        u_step = u[j] + du_dv[j] * jac_v[j] * step[j]
+        dist = min(u[j] - lo, hi - u[j])
+        if dist <= BOUND_SIGMAS * sigma_u[j] or not lo < u_step < hi:
+            end = lo_v if u[j] - lo < hi - u[j] else hi_v
+            out[k] = f"at the bound {end:g} of its physical range ({lo_v:g}, {hi_v:g})"
+    return out
 
 
 def _curves_and_prediction(problem: _Problem, obs: Observations, sol: _Solution, est: _Estimate,
@@ -571,13 +671,20 @@ def _curves_and_prediction(problem: _Problem, obs: Observations, sol: _Solution,
 
     def t_reentry(xx):
         t, status, _, _ = evaluate_curve(model_fn, pred_values, keys,
-                                         to_value(xx[:n_keys], problem.value0, problem.is_log),
+                                         to_value(xx[:n_keys], problem.transform),
                                          grid_h, factor(xx, -t_last_h))
         return t if status == STOPPED else np.nan
 
-    t_re_h = t_reentry(xv)
     t_re_err_h = np.nan
     pred = {"pred_t_days": np.array([]), "pred_e": np.array([]), "pred_hp_km": np.array([])}
+    if est.undetermined:
+        # A date from parameters the data do not hold would be the bounds' or the start's
+        # date, stated with the data's confidence: none is given.
+        t_re_h = np.nan
+        message += ("; no re-entry prediction: the data do not determine "
+                    + "; ".join(f"{k} ({why})" for k, why in est.undetermined.items()))
+    else:
+        t_re_h = t_reentry(xv)
     if np.isfinite(t_re_h):
         g = np.empty(n_x)
         for j in range(n_x):
@@ -595,7 +702,7 @@ def _curves_and_prediction(problem: _Problem, obs: Observations, sol: _Solution,
         keep = np.isfinite(pe)
         pred_h, pe, php = pred_h[keep], pe[keep], php[keep]
         pred = {"pred_t_days": obs.t_days[-1] + pred_h / 24.0, "pred_e": pe, "pred_hp_km": php}
-    else:
+    elif not est.undetermined:
         message += (f"; no re-entry prediction: from the last observation the fitted model "
                     f"does not bring the perigee down to {reentry_altitude_km:g} km")
     if not np.all(np.isfinite(e_c)):
@@ -741,7 +848,8 @@ def _weighted_covariance(res: FitResult, w: np.ndarray) -> tuple[np.ndarray, flo
     n_eff = float(np.trace(a_inv @ (jd.T @ jd))) if m > md else float(n)
     s2 = float(np.sum(r[:md] ** 2 / w)) / (md - n_eff)
     b = jd.T @ (w[:, None] * jd) + jp.T @ jp
-    return s2 * a_inv @ b @ a_inv, n_eff
+    with np.errstate(invalid="ignore"):  # a singular curvature leaves NaN: undetermined
+        return s2 * a_inv @ b @ a_inv, n_eff
 
 
 def _misfit(r, sig, w, n):

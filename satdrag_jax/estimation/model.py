@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -49,10 +50,134 @@ def positive_key(key: str) -> bool:
     return field is not None and field.check is not None and field.check(-1.0) is not None
 
 
-def to_value(x, value0, is_log):
-    """Fit variables to values: ``value0 exp(x)`` (log keys) or ``value0 + |value0| x``."""
-    span = jnp.where(value0 != 0.0, jnp.abs(value0), 1.0)
-    return jnp.where(is_log, value0 * jnp.exp(x), value0 + span * x)
+FIT_RANGES: dict[str, tuple[float, float]] = {
+    "atmosphere.H_km": (2.0, 1000.0),
+    "vehicle.eps": (1e-14, 10.0),
+    "vehicle.cx": (0.1, 10.0),
+    "vehicle.cy": (-10.0, 10.0),
+    "vehicle.cn": (-10.0, 10.0),
+    "vehicle.c1": (1e-3, 10.0),
+    "vehicle.rho1_kg_m3": (1e-16, 1e-2),
+    "atmosphere.flux_exponent": (-3.0, 3.0),
+    "atmosphere.flux_curvature": (-3.0, 3.0),
+}
+"""Physical ranges of the keys a fit varies; the fit variable maps onto the open interval.
+
+- ``H_km``: the density scale height of an atmosphere that brings a satellite down, 2 to
+  1000 km: about 5 km at the mesopause, under 300 km for atomic oxygen and helium at 1000 km
+  in the hottest thermosphere (``kT / mg`` at 2000 K); the margins leave every real value
+  well inside, so only a parameter the data do not hold reaches an end.
+- ``eps = Cx rho1 r1 S / (2 m)``, eq. (1.4): from ``1e-14`` (1e-15 kg/m^3 at 1000 km, a
+  dense sphere of 1e-4 m^2/kg) to 10 (the 80 km density, 2e-5 kg/m^3, on a foil of
+  0.1 m^2/kg); 0 would be a vehicle without drag, which no decay shows.
+- ``cx``, ``cy``, ``cn``, ``c1``: force coefficients of order one (a drag coefficient
+  about 2 in free-molecular flow), allowed over two decades.
+- ``rho1_kg_m3``: the density at ``r1``, from the exosphere to below 60 km.
+- ``flux_exponent``, ``flux_curvature``: corrections to NRLMSIS's response to the flux;
+  +-3 makes the density respond to F10.7a as its cube (or inverse cube) on top of
+  NRLMSIS's own, far beyond the tens of percent by which calibrations correct it.
+
+Positive keys take the range of ``ln value``; other keys that the schema bounds on both
+sides (an eccentricity, an Ap) take the schema's range; any other key is fitted unbounded.
+"""
+
+
+def fit_range(key: str) -> tuple[float, float] | None:
+    """The open interval a fitted ``key`` stays in ([`FIT_RANGES`][satdrag_jax.estimation.model.FIT_RANGES], else the
+    schema's two-sided range), or ``None`` when neither bounds it."""
+    if key in FIT_RANGES:
+        return FIT_RANGES[key]
+    section, _, name = key.partition(".")
+    field = SCHEMA.get(section, {}).get(name)
+    if field is None or field.check is None:
+        return None
+    lo, hi = _schema_ends(field.check)
+    return None if lo is None or hi is None else (lo, hi)
+
+
+def _schema_ends(check) -> tuple[float | None, float | None]:
+    """The finite ends of a schema check's range, found by probing it (``None``: open)."""
+    ends = []
+    for sign in (-1.0, 1.0):
+        if check(sign * 1e30) is None:
+            ends.append(None)
+            continue
+        inside, outside = 0.0, sign * 1e30
+        if check(inside) is not None:
+            return None, None  # a range away from 0: leave it unbounded
+        for _ in range(200):
+            mid = 0.5 * (inside + outside)
+            inside, outside = (mid, outside) if check(mid) is None else (inside, mid)
+        ends.append(inside)
+    return ends[0], ends[1]
+
+
+class Transform(NamedTuple):
+    """How fit variables map to values, per key (arrays of shape ``(n,)``).
+
+    A bounded key's natural variable ``u`` (``ln value`` for a positive key, the value
+    otherwise) is ``u = lo + (hi - lo) sigmoid(c + k x)``: ``x = 0`` is the start, ``k`` makes
+    ``du/dx = 1`` there for a log key and ``|value0|`` (1 for a zero start) for a linear one,
+    so near the start the fit variable is the plain log (or start-scaled) one and the solver
+    sees the same problem; far from it ``u`` saturates at the range's ends, so no step takes a
+    value beyond what physics allows (not to 1e59 km, not to 0). An unbounded key keeps
+    ``u = u0 + span x``.
+    """
+
+    value0: np.ndarray
+    is_log: np.ndarray
+    bounded: np.ndarray
+    lo: np.ndarray  # range of u (ln of the value's range for a log key); finite placeholders
+    hi: np.ndarray  # where unbounded, so that no branch of the arithmetic is inf or NaN
+
+    @classmethod
+    def of(cls, keys, value0) -> Transform:
+        """The transform of ``keys`` started at ``value0``; refuses a start outside its range."""
+        from ..scenario import ScenarioError
+
+        value0 = np.asarray(value0, dtype=np.float64)
+        is_log = np.array([positive_key(k) for k in keys])
+        bounded = np.zeros(len(keys), dtype=bool)
+        lo, hi = np.zeros(len(keys)), np.ones(len(keys))
+        for j, k in enumerate(keys):
+            rng = fit_range(k)
+            v = value0[j]
+            if is_log[j] and not v > 0.0:
+                raise ScenarioError(f"{k} = {v!r}: a fitted {k} must start positive")
+            if rng is None or (is_log[j] and not rng[0] > 0.0):
+                u = np.log(v) if is_log[j] else v
+                lo[j], hi[j] = u - 1.0, u + 1.0
+                continue
+            if not rng[0] < v < rng[1]:
+                raise ScenarioError(f"{k} = {v!r}: a fitted {k} must start inside its physical "
+                                    f"range ({rng[0]:g}, {rng[1]:g})")
+            bounded[j] = True
+            lo[j], hi[j] = (np.log(rng[0]), np.log(rng[1])) if is_log[j] else rng
+        return cls(value0, is_log, bounded, lo, hi)
+
+    def arrays(self):
+        """The transform as a tuple of JAX arrays (an argument of the jitted residual)."""
+        return tuple(jnp.asarray(a) for a in self)
+
+
+def to_value(x, transform):
+    """Fit variables to values (``transform``: a [`Transform`][satdrag_jax.estimation.model.Transform], or its
+    [`arrays`][satdrag_jax.estimation.model.Transform.arrays]); traceable and differentiable in ``x``."""
+    value0, is_log, bounded, lo, hi = (jnp.asarray(a) for a in transform)
+    span = jnp.where(is_log, 1.0, jnp.where(value0 != 0.0, jnp.abs(value0), 1.0))
+    u0 = jnp.where(is_log, jnp.log(jnp.where(is_log, value0, 1.0)), value0)
+    width = hi - lo
+    s0 = jnp.clip((u0 - lo) / width, 1e-300, 1.0 - 1e-16)
+    c = jnp.log(s0) - jnp.log1p(-s0)
+    k = span / (width * s0 * (1.0 - s0))
+    u = jnp.where(bounded, lo + width * jax.nn.sigmoid(c + k * x), u0 + span * x)
+    return jnp.where(is_log, jnp.exp(u), u)
+
+
+def natural_value(value, transform):
+    """``u``: ``ln value`` for a log key, the value otherwise."""
+    is_log = np.asarray(transform.is_log)
+    return np.where(is_log, np.log(np.where(is_log, value, 1.0)), value)
 
 
 def observation_weights(t_days: np.ndarray, how: str) -> np.ndarray:
@@ -100,7 +225,8 @@ def residual_function(config, model: str, keys: tuple[str, ...], knots: int = 0)
     """The weighted residual of [`fit`][satdrag_jax.estimation.decay.fit], one function object per static configuration
     (so [`least_squares`][satdrag_jax.estimation.least_squares.least_squares] compiles it once per configuration and data length).
 
-    ``residual(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh)``; with a density
+    ``residual(x, values, transform, t_hours, e_obs, hp_obs, we, wh)`` (``transform`` the
+    [`Transform.arrays`][satdrag_jax.estimation.model.Transform.arrays] of the keys); with a density
     history (``knots`` K > 0) also ``basis, t0_hours, dt_hours, penalty``: ``x`` is then the
     ``keys``' variables followed by K - 1 coordinates ``z`` of the knot values
     ``ln_factor = basis @ z`` (``basis`` (K, K - 1), orthonormal, of mean zero), and the
@@ -115,9 +241,9 @@ def residual_function(config, model: str, keys: tuple[str, ...], knots: int = 0)
 
     n_keys = len(keys)
 
-    def raw(x, values, value0, is_log, t_hours, e_obs, hp_obs, we, wh, *history):
+    def raw(x, values, transform, t_hours, e_obs, hp_obs, we, wh, *history):
         vals = dict(values)
-        fitted = to_value(x[:n_keys], value0, is_log)
+        fitted = to_value(x[:n_keys], transform)
         for j, k in enumerate(keys):
             vals[k] = fitted[j]
         factor, rows = None, []
