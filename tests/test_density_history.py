@@ -26,6 +26,7 @@ from satdrag_jax.atmosphere.laws import (
 from satdrag_jax.atmosphere.space_weather import flux_history
 from satdrag_jax.cli import main
 from satdrag_jax.estimation import decay, density_history
+from satdrag_jax.estimation.model import Transform
 from satdrag_jax.estimation.observations import Observations, write_csv
 from satdrag_jax.params import split
 from satdrag_jax.scenario import ScenarioError
@@ -250,8 +251,12 @@ def test_misfit_gradient_in_the_knots_matches_central_differences():
     penalty = density_history.roughness_rows(KNOTS, dt_h / 24.0 / density_history.DAYS_PER_YEAR,
                                              50.0)
     we, wh = np.full(N_OBS, 1.0 / NOISE["e"]), np.full(N_OBS, 1.0 / NOISE["hp_km"])
-    args = ({k: jnp.asarray(v) for k, v in vals.items()}, jnp.array([vals["vehicle.eps"]]),
-            jnp.array([True]), jnp.asarray(24.0 * obs.t_days), jnp.asarray(obs.e),
+    # eps in the plain log variable (unbounded), as misfit() below writes it.
+    eps0 = np.log(vals["vehicle.eps"])
+    transform = Transform(np.array([vals["vehicle.eps"]]), np.array([True]), np.array([False]),
+                          np.array([eps0 - 1.0]), np.array([eps0 + 1.0]))
+    args = ({k: jnp.asarray(v) for k, v in vals.items()}, transform.arrays(),
+            jnp.asarray(24.0 * obs.t_days), jnp.asarray(obs.e),
             jnp.asarray(obs.hp_km), jnp.asarray(we), jnp.asarray(wh), jnp.asarray(basis),
             jnp.asarray(0.0), jnp.asarray(dt_h), jnp.asarray(penalty))
     residual = decay.residual_function(config, "laplace", KEYS, KNOTS)
