@@ -72,7 +72,9 @@ class Config(NamedTuple):
     analytic_order: int = 2  # closed forms: 2 = (1.23), (1.26); 1 = El'iasberg's first order
     # atmosphere "msis": (F10.7 sfu, 81-day mean F10.7 sfu, Ap, day of year or None = annual)
     msis: tuple | None = None
-    # atmosphere "msis" with activity "history": (start date YYYY-MM-DD, Ap)
+    # atmosphere "msis" with activity "history": (start date YYYY-MM-DD, Ap, SpaceWeather). The
+    # file's object is part of the key of every compiled function that bakes its flux history
+    # in as a constant: another file, or the same file changed, compiles anew.
     msis_history: tuple | None = None
     # with it, whether the density follows the file's daily Ap (atmosphere.geomagnetic)
     msis_ap_history: bool = False
@@ -184,7 +186,7 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
     ([`ap_log_factor_history`][satdrag_jax.atmosphere.msis.ap_log_factor_history], cached).
 
     Args:
-        config: a [`Config`][satdrag_jax.params.Config] with ``msis_history = (date, ap)``.
+        config: a [`Config`][satdrag_jax.params.Config] with ``msis_history = (date, ap, space_weather)``.
         r1_km: the drag radius, km (traceable).
         start_days: the run starts this many days after 00:00 UT of the date (traceable).
         flux_exponent: the correction ``(F / F(0))**flux_exponent`` to NRLMSIS's density
@@ -201,11 +203,11 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
     Raises:
         ScenarioError: if the optional package pymsis is not installed.
     """
-    date, ap = config.msis_history
-    flux = flux_history(date)
+    date, ap, sw = config.msis_history
+    flux = flux_history(date, sw)
     try:
         table = msis_activity_table(msis_flux_nodes(float(flux.min()), float(flux.max())), ap)
-        factor = ap_log_factor_history(date, ap) if config.msis_ap_history else None
+        factor = ap_log_factor_history(date, ap, sw) if config.msis_ap_history else None
     except ImportError as exc:
         raise ScenarioError(f"atmosphere.model = 'msis': {exc}") from None
     return ActivityLogSpline.from_table(table, flux, r1_km, start_days, flux_exponent, factor,

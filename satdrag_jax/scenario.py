@@ -24,7 +24,7 @@ from types import MappingProxyType
 from typing import Any
 
 from .atmosphere.msis import MSIS_DEFAULT_ACTIVITY
-from .atmosphere.space_weather import flux_history, space_weather_activity
+from .atmosphere.space_weather import flux_history, load_space_weather, space_weather_activity
 from .constants import R_E_KM
 from .dynamics.lift import CONTROLS
 
@@ -144,8 +144,9 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "ap": _Field(float, check=_range(0.0, 400.0),
                      doc="msis: daily geomagnetic Ap (default 15, or from atmosphere.date)"),
         "date": _Field(str, check=_iso_date,
-                       doc="msis: YYYY-MM-DD: the activity of that day from the packaged "
-                       "space-weather file (keys given explicitly win), and its season; with "
+                       doc="msis: YYYY-MM-DD: the activity of that day from the "
+                       "space-weather file (--space-weather, $SATDRAG_SPACE_WEATHER or the user "
+                       "cache; keys given explicitly win), and its season; with "
                        "activity 'history', the day the flux history starts"),
         "activity": _Field(str, check=_choice(ACTIVITIES),
                            doc="msis: 'constant' (default: one profile for the whole run) or "
@@ -663,21 +664,32 @@ def geomagnetic_history(values: Mapping[str, Any]) -> bool:
     return values.get("atmosphere.geomagnetic", "constant") == "history"
 
 
-def msis_history(values: Mapping[str, Any]) -> tuple[str, float]:
-    """The static part of a flux-history msis scenario: ``(atmosphere.date, Ap)``.
+def msis_history(values: Mapping[str, Any]) -> tuple:
+    """The static part of a flux-history msis scenario: ``(atmosphere.date, Ap, space weather)``.
 
     Ap is ``atmosphere.ap``, or the moderate [`MSIS_DEFAULT_ACTIVITY`][satdrag_jax.atmosphere.msis.MSIS_DEFAULT_ACTIVITY]
     value (15): the Ap of the profile tables (with ``atmosphere.geomagnetic = "history"``, the
-    reference of the daily Ap's factor and its value where the file has no daily Ap).
+    reference of the daily Ap's factor and its value where the file has no daily Ap). The space
+    weather is the [`SpaceWeather`][satdrag_jax.atmosphere.space_weather.SpaceWeather] the lookup finds now
+    ([`load_space_weather`][satdrag_jax.atmosphere.space_weather.load_space_weather]): the history is read from it, and
+    compiled functions are keyed by it, so they are keyed by the file.
+
+    Raises:
+        ScenarioError: no usable space-weather file.
     """
-    return values["atmosphere.date"], float(values.get("atmosphere.ap", MSIS_DEFAULT_ACTIVITY["ap"]))
+    try:
+        sw = load_space_weather()
+    except ValueError as exc:
+        raise ScenarioError(f"atmosphere.date = {values['atmosphere.date']!r}: {exc}") from None
+    return (values["atmosphere.date"], float(values.get("atmosphere.ap", MSIS_DEFAULT_ACTIVITY["ap"])),
+            sw)
 
 
 def msis_activity(values: Mapping[str, Any]) -> tuple[float, float, float, int | None]:
     """The activity an msis scenario is tabulated for: ``(f107, f107a, ap, day_of_year)``.
 
     Each of ``atmosphere.f107``, ``f107a``, ``ap`` is taken, in this order of precedence,
-    from the scenario, from ``atmosphere.date`` (the packaged space-weather file, see
+    from the scenario, from ``atmosphere.date`` (the space-weather file the lookup finds, see
     [`space_weather_activity`][satdrag_jax.atmosphere.space_weather.space_weather_activity]), or from the moderate default
     [`MSIS_DEFAULT_ACTIVITY`][satdrag_jax.atmosphere.msis.MSIS_DEFAULT_ACTIVITY]. ``day_of_year`` is the date's (its
     season), or ``None`` without a date: the profile is then the annual mean.

@@ -6,11 +6,21 @@ geomagnetic activity ([`msis_table`][satdrag_jax.atmosphere.msis.msis_table]), a
 ([`msis_activity_table`][satdrag_jax.atmosphere.msis.msis_activity_table]), so that a run can follow the flux history
 ([`ActivityLogSpline`][satdrag_jax.atmosphere.msis.ActivityLogSpline]), optionally times the response to the daily Ap
 ([`ap_log_factor_history`][satdrag_jax.atmosphere.msis.ap_log_factor_history]). pymsis is called only while tabulating, outside any jit.
+
+Tabulating costs seconds per profile, so the profiles and the Ap response grid are also kept on
+disk ([`msis_cache_dir`][satdrag_jax.atmosphere.msis.msis_cache_dir]), keyed by the pymsis version and the exact inputs: a
+later process reads them instead of calling pymsis again.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -23,7 +33,87 @@ from .laws import (
     log_spline_table,
     spline_slopes,
 )
-from .space_weather import daily_ap, flux_history
+from .space_weather import daily_ap, flux_history, load_space_weather
+
+MSIS_CACHE_ENV = "SATDRAG_CACHE_DIR"
+"""The environment variable naming the cache root (its ``msis/`` folder holds the tables);
+``off`` turns the disk cache off."""
+
+
+def msis_cache_dir() -> Path | None:
+    """Folder of the NRLMSIS tables on disk: ``$SATDRAG_CACHE_DIR/msis``, by default
+    ``platformdirs.user_cache_path("satdrag") / "msis"``; ``None`` when the variable is ``off``."""
+    root = os.environ.get(MSIS_CACHE_ENV)
+    if root:
+        return None if root.lower() == "off" else Path(root).expanduser() / "msis"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_path("satdrag")) / "msis"
+
+
+def _pymsis():
+    try:
+        import pymsis
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "the msis atmosphere needs the package pymsis: pip install pymsis"
+        ) from exc
+    return pymsis
+
+
+def _disk_cached(kind: str, inputs: dict, compute):
+    """``compute()`` (a float64 array), read from the disk cache when it holds these inputs.
+
+    The key is the pymsis version with ``inputs`` (every number that enters the computation,
+    arrays as their exact bytes), so a new pymsis or a changed grid is a new file. The file is
+    written to a temporary name and moved into place, so a reader never sees half of one; a
+    file that cannot be read, or that holds other inputs, is computed again and rewritten. An
+    unwritable cache only costs the computation.
+    """
+    import numpy as np
+
+    key = json.dumps({"kind": kind, "pymsis": _pymsis_version(), **inputs}, sort_keys=True)
+    folder = msis_cache_dir()
+    if folder is None:
+        return np.asarray(compute(), dtype=np.float64)
+    path = folder / f"{kind}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.npz"
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            if str(stored["key"]) == key:
+                return np.asarray(stored["value"], dtype=np.float64)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        pass  # absent or unreadable: computed and rewritten below
+    value = np.asarray(compute(), dtype=np.float64)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{kind}-", suffix=".npz.part")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, key=np.array(key), value=value)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    except OSError:
+        pass
+    return value
+
+
+@functools.lru_cache(maxsize=1)
+def _pymsis_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pymsis")
+    except PackageNotFoundError:  # pragma: no cover - depends on the environment
+        return str(getattr(_pymsis(), "__version__", "unknown"))
+
+
+def _array_key(x) -> str:
+    """The exact float64 bytes of ``x``, as a hash (a cache key part)."""
+    import numpy as np
+
+    return hashlib.sha256(np.ascontiguousarray(x, dtype=np.float64).tobytes()).hexdigest()
 
 MSIS_DEFAULT_ACTIVITY = {"f107": 150.0, "f107a": 150.0, "ap": 15.0}
 """Activity used by ``atmosphere.model = "msis"`` when neither the scenario nor a date gives
@@ -114,16 +204,11 @@ def msis_global_mean(alt_km, f107, f107a, ap, day_of_year=None):
         The mean density at each altitude, kg/m^3, shape ``(len(alt_km),)`` (NumPy float64).
 
     Raises:
-        ImportError: if the optional package ``pymsis`` is not installed.
+        ImportError: if the package ``pymsis`` is not installed.
     """
     import numpy as np
 
-    try:
-        import pymsis
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "the msis atmosphere needs the optional package pymsis: pip install 'satdrag_jax[msis]'"
-        ) from exc
+    pymsis = _pymsis()
     alt = np.atleast_1d(np.asarray(alt_km, dtype=np.float64))
     x, w = np.polynomial.legendre.leggauss(MSIS_LATITUDES)
     lat = np.degrees(np.arcsin(x))
@@ -142,7 +227,8 @@ def msis_global_mean(alt_km, f107, f107a, ap, day_of_year=None):
 def msis_table(f107: float, f107a: float, ap: float, day_of_year: int | None = None) -> LogDensityTable:
     """The global-mean NRLMSIS 2.1 profile of [`msis_global_mean`][satdrag_jax.atmosphere.msis.msis_global_mean] at [`msis_node_altitudes`][satdrag_jax.atmosphere.msis.msis_node_altitudes].
 
-    Computed once per activity (cached): about 0.25 s of pymsis per day averaged.
+    Computed once per activity: about 0.25 s of pymsis per day averaged, then kept in memory and
+    on disk ([`msis_cache_dir`][satdrag_jax.atmosphere.msis.msis_cache_dir]).
 
     Args:
         f107, f107a, ap, day_of_year: as for [`msis_global_mean`][satdrag_jax.atmosphere.msis.msis_global_mean] (sfu, sfu, Ap, 1-366 or
@@ -152,14 +238,20 @@ def msis_table(f107: float, f107a: float, ap: float, day_of_year: int | None = N
         A [`LogDensityTable`][satdrag_jax.atmosphere.laws.LogDensityTable]: altitudes in km, ``ln rho`` with ``rho`` in kg/m^3.
 
     Raises:
-        ImportError: if the optional package ``pymsis`` is not installed.
+        ImportError: if the package ``pymsis`` is not installed.
         ValueError: if the tabulated profile is not strictly decreasing
             ([`log_spline_table`][satdrag_jax.atmosphere.laws.log_spline_table]).
     """
     import numpy as np
 
     alt = msis_node_altitudes()
-    return log_spline_table(alt, np.log(msis_global_mean(alt, f107, f107a, ap, day_of_year)))
+    doy = None if day_of_year is None else int(day_of_year)
+    inputs = {"alt_km": _array_key(alt), "f107": float(f107), "f107a": float(f107a),
+              "ap": float(ap), "day_of_year": doy, "latitudes": MSIS_LATITUDES,
+              "longitudes": MSIS_LONGITUDES, "annual_days": list(MSIS_ANNUAL_DAYS)}
+    rho = _disk_cached("profile", inputs,
+                       lambda: msis_global_mean(alt, f107, f107a, ap, day_of_year))
+    return log_spline_table(alt, np.log(rho))
 
 
 MSIS_FLUX_NODES_PER_DOUBLING = 4
@@ -223,7 +315,7 @@ def msis_activity_table(flux: tuple[float, ...], ap: float) -> ActivityTable:
         An [`ActivityTable`][satdrag_jax.atmosphere.msis.ActivityTable].
 
     Raises:
-        ImportError: if the optional package ``pymsis`` is not installed.
+        ImportError: if the package ``pymsis`` is not installed.
         ValueError: fewer than 4 fluxes, fluxes not uniform in ``ln``, or a profile that does
             not decrease with height.
     """
@@ -413,70 +505,106 @@ between them (the file's daily Ap are whole numbers, 0-280 over 1957-2023).
 """
 
 
+def msis_ap_response(fluxes: tuple[float, ...], aps: tuple[float, ...]):
+    """``ln rho`` (kg/m^3) of the global, annual-mean NRLMSIS 2.1 at [`MSIS_AP_REFERENCE_KM`][satdrag_jax.atmosphere.msis.MSIS_AP_REFERENCE_KM] on a grid.
+
+    One value per 81-day mean flux of ``fluxes`` (the daily F10.7 set to it, as in the profile
+    tables) and daily Ap of ``aps``, over [`MSIS_AP_LATITUDES`][satdrag_jax.atmosphere.msis.MSIS_AP_LATITUDES] latitudes, [`MSIS_LONGITUDES`][satdrag_jax.atmosphere.msis.MSIS_LONGITUDES]
+    local times and the days of [`MSIS_ANNUAL_DAYS`][satdrag_jax.atmosphere.msis.MSIS_ANNUAL_DAYS]. Kept in memory and on disk
+    ([`msis_cache_dir`][satdrag_jax.atmosphere.msis.msis_cache_dir]): about a second of pymsis per flux.
+
+    Returns:
+        A read-only NumPy array ``(len(fluxes), len(aps))``.
+
+    Raises:
+        ImportError: if the package ``pymsis`` is not installed.
+    """
+    return _ap_response(tuple(float(f) for f in fluxes), tuple(float(a) for a in aps))
+
+
 @functools.lru_cache(maxsize=8)
-def ap_log_factor_history(date: str, ap: float):
+def _ap_response(fluxes: tuple[float, ...], aps: tuple[float, ...]):
+    import numpy as np
+
+    def compute():
+        pymsis = _pymsis()
+        a = np.asarray(aps)
+        x, w = np.polynomial.legendre.leggauss(MSIS_AP_LATITUDES)
+        lat = np.degrees(np.arcsin(x))
+        lon = np.arange(MSIS_LONGITUDES) * (360.0 / MSIS_LONGITUDES)
+        ln_rho = np.zeros((len(fluxes), a.size))
+        for i, fa in enumerate(fluxes):
+            total = np.zeros(a.size)
+            for day in MSIS_ANNUAL_DAYS:  # one call per day of the year: the Ap values as "dates"
+                when = np.full(a.size, np.datetime64("2001-01-01T00:00") + np.timedelta64(day - 1, "D"))
+                out = pymsis.calculate(when, lon, lat, np.array([MSIS_AP_REFERENCE_KM]),
+                                       np.full(a.size, fa), np.full(a.size, fa),
+                                       np.repeat(a[:, None], 7, axis=1), version=2.1)
+                rho = out[:, :, :, 0, pymsis.Variable.MASS_DENSITY].astype(np.float64)
+                total += np.einsum("dij,j->d", rho, 0.5 * w) / lon.size
+            ln_rho[i] = np.log(total / len(MSIS_ANNUAL_DAYS))
+        return ln_rho
+
+    inputs = {"fluxes": list(fluxes), "aps": list(aps), "alt_km": MSIS_AP_REFERENCE_KM,
+              "latitudes": MSIS_AP_LATITUDES, "longitudes": MSIS_LONGITUDES,
+              "annual_days": list(MSIS_ANNUAL_DAYS)}
+    out = _disk_cached("ap-response", inputs, compute)
+    out.setflags(write=False)
+    return out
+
+
+def ap_log_factor_history(date: str, ap: float, space_weather=None):
     """Daily ``ln`` factor of NRLMSIS's density for the file's daily Ap against a fixed ``ap``.
 
     For each day ``d`` of the flux history ([`flux_history`][satdrag_jax.atmosphere.space_weather.flux_history], from ``date`` to the end of
     the file) the ratio ``q(d) = rho(F10.7a(d), Ap(d)) / rho(F10.7a(d), ap)`` of the global,
     annual-mean NRLMSIS 2.1 density at [`MSIS_AP_REFERENCE_KM`][satdrag_jax.atmosphere.msis.MSIS_AP_REFERENCE_KM] (daily F10.7 set to the
-    81-day mean, as in the profile tables) with the day's own Ap (``ap_avg`` of the packaged
-    space-weather file: observed to 2023-05-15, then the daily forecast to 2023-06-29) against
-    the fixed ``ap``; days without a daily Ap (the monthly forecast) take ``ap`` (``q = 1``).
+    81-day mean, as in the profile tables) with the day's own Ap (``AP_AVG`` of the
+    space-weather file: observed, then its daily forecast) against the fixed ``ap``; days
+    without a daily Ap (the monthly forecast) take ``ap`` (``q = 1``).
     The result is ``ln`` of the centred [`MSIS_AP_WINDOW_DAYS`][satdrag_jax.atmosphere.msis.MSIS_AP_WINDOW_DAYS]-day running mean of ``q``:
     the mean of the ratio, not the ratio at the mean Ap (NRLMSIS's response to Ap is concave, a
     storm day counts for what it does to the density), and a running mean keeps the integral
     of the factor over time, which is what the decay accumulates, while it leaves the
     averaged model's steps free of day-to-day structure. The factor is applied at every height
     ([`ActivityLogSpline`][satdrag_jax.atmosphere.msis.ActivityLogSpline]); see [`MSIS_AP_REFERENCE_KM`][satdrag_jax.atmosphere.msis.MSIS_AP_REFERENCE_KM] for how the response varies
-    with height.
+    with height. ``ln rho`` comes from the grid of [`msis_ap_response`][satdrag_jax.atmosphere.msis.msis_ap_response], linear in
+    ``ln F10.7a`` and in Ap between its nodes.
 
     Args:
         date: ISO date ``YYYY-MM-DD``, day 0 of the history.
         ap: the fixed Ap the profile tables are computed for (``atmosphere.ap``).
+        space_weather: the file (path or [`SpaceWeather`][satdrag_jax.atmosphere.space_weather.SpaceWeather]); default: [`locate_space_weather`][satdrag_jax.atmosphere.space_weather.locate_space_weather].
 
     Returns:
         A read-only NumPy array, ``ln`` of the factor on each day of ``flux_history(date)``.
 
     Raises:
-        ImportError: if the optional package ``pymsis`` is not installed.
-        ValueError: for a malformed date, or one outside the file.
+        ImportError: if the package ``pymsis`` is not installed.
+        ValueError: for a malformed date, or one outside the file
+            ([`SpaceWeatherError`][satdrag_jax.atmosphere.space_weather.SpaceWeatherError] for the latter, and for no file).
     """
+    return _ap_log_factor_history(date, float(ap), load_space_weather(space_weather))
+
+
+@functools.lru_cache(maxsize=8)
+def _ap_log_factor_history(date: str, ap: float, sw):
     import datetime
 
     import numpy as np
 
-    try:
-        import pymsis
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "the msis atmosphere needs the optional package pymsis: pip install 'satdrag_jax[msis]'"
-        ) from exc
-    flux = flux_history(date)
+    flux = flux_history(date, sw)
     n, half = flux.size, MSIS_AP_WINDOW_DAYS // 2
     first = datetime.date.fromisoformat(date).toordinal() - half
-    daily = daily_ap(first, n + 2 * half)
+    daily = daily_ap(first, n + 2 * half, sw)
     f = np.concatenate([np.full(half, flux[0]), flux, np.full(half, flux[-1])])
     ok = np.isfinite(daily)
     # ln rho on a grid, interpolated linearly in ln F10.7a (the profile tables' lattice fluxes)
     # and in Ap (MSIS_AP_GRID and the fixed ap): the response is smooth in both.
-    fluxes = np.array(msis_flux_nodes(float(f.min()), float(f.max())))
+    fluxes = msis_flux_nodes(float(f.min()), float(f.max()))
     aps = np.union1d(MSIS_AP_GRID, [float(ap)])
-    x, w = np.polynomial.legendre.leggauss(MSIS_AP_LATITUDES)
-    lat = np.degrees(np.arcsin(x))
-    lon = np.arange(MSIS_LONGITUDES) * (360.0 / MSIS_LONGITUDES)
-    ln_rho = np.zeros((fluxes.size, aps.size))
-    for i, fa in enumerate(fluxes):
-        total = np.zeros(aps.size)
-        for day in MSIS_ANNUAL_DAYS:  # one call per day of the year: the Ap values as "dates"
-            when = np.full(aps.size, np.datetime64("2001-01-01T00:00") + np.timedelta64(day - 1, "D"))
-            out = pymsis.calculate(when, lon, lat, np.array([MSIS_AP_REFERENCE_KM]),
-                                   np.full(aps.size, fa), np.full(aps.size, fa),
-                                   np.repeat(aps[:, None], 7, axis=1), version=2.1)
-            rho = out[:, :, :, 0, pymsis.Variable.MASS_DENSITY].astype(np.float64)
-            total += np.einsum("dij,j->d", rho, 0.5 * w) / lon.size
-        ln_rho[i] = np.log(total / len(MSIS_ANNUAL_DAYS))
-    u = np.log(fluxes)
+    ln_rho = msis_ap_response(fluxes, tuple(aps))
+    u = np.log(np.asarray(fluxes))
 
     def ln_density(fa, a):
         s_ = np.clip((np.log(fa) - u[0]) / (u[1] - u[0]), 0.0, u.size - 1.0)

@@ -90,10 +90,10 @@ class DensityHistory(NamedTuple):
         smoothing: the roughness weight used (years^3 per unit of cost).
         effective_parameters: ``tr(A^-1 J_d^T J_d)``: how many of the fit's variables the
             data determine (the rest the penalty).
-        f107_81d: the 81-day mean F10.7 (sfu) at the knots from the packaged space-weather
-            file (``None`` without epochs or outside the file).
+        f107_81d: the 81-day mean F10.7 (sfu) at the knots from the space-weather
+            file the lookup finds (``None`` without epochs, without a file, or outside it).
         f107_observed: per knot, whether that flux is observed (the file's forecast begins
-            after 2023-05-15).
+            after its last observed day).
         correlation_f107_81d: Pearson correlation of ``log_factor`` with ``ln F10.7a`` over
             the knots with observed flux (``None`` with fewer than 3 of them).
         slope_vs_log_f107_81d: the least-squares slope of ``log_factor`` on ``ln F10.7a`` over
@@ -231,13 +231,14 @@ def f107_81d(obs, t_days):
     day0 = obs.epoch[0].astype("datetime64[D]")
     offset = float((obs.epoch[0] - day0) / np.timedelta64(86400, "s"))
     try:
-        flux = flux_history(str(day0))
-    except ValueError:
+        sw = load_space_weather()
+        flux = flux_history(str(day0), sw)
+    except ValueError:  # no file, or one that does not reach: the report goes without the flux
         return None, None
     x = offset + np.asarray(t_days) - 0.5  # day j's value holds at its centre, j + 0.5
     if x[-1] > flux.shape[0] - 1:
         return None, None
-    last_obs = load_space_weather().last_observed.isoformat()
+    last_obs = sw.last_observed.isoformat()
     when = obs.epoch[0] + (np.asarray(t_days) * 86400e6).astype("timedelta64[us]")
     observed = when < np.datetime64(last_obs) + np.timedelta64(1, "D")
     return np.interp(x, np.arange(flux.shape[0]), flux), observed
