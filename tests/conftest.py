@@ -4,7 +4,15 @@ The suite compiles the same models many times over: in fresh processes (the comm
 sharded and distributed runs) and in new closures of the same function (``as_function`` per
 test). JAX's persistent compilation cache, in a directory made fresh for each session, lets
 each identical program compile once per session. Nothing outlives the session, so every CI
-run still compiles from scratch. ``SATDRAG_TEST_CACHE=off`` turns it off.
+run still compiles from scratch. ``SATDRAG_TEST_CACHE=off`` turns it off. The same folder
+holds the NRLMSIS tables on disk (``$SATDRAG_CACHE_DIR/msis``), so they too are computed once
+per session and never come from a user's cache.
+
+Space weather: the session reads the shared ``SW-All.csv`` beside the repository
+(``tests/_shared_data.py``) through ``$SATDRAG_SPACE_WEATHER``, so every test sees the same file
+whatever the user has. Where it is absent, the variable is removed and the user cache is
+pointed at an empty folder: a test that needs the file and is not marked so fails with the
+lookup's error instead of reading some other file.
 """
 
 import atexit
@@ -13,8 +21,17 @@ import shutil
 import tempfile
 
 import jax
+from _shared_data import SPACE_WEATHER
 
 jax.config.update("jax_enable_x64", True)
+
+if SPACE_WEATHER.is_file():
+    os.environ["SATDRAG_SPACE_WEATHER"] = str(SPACE_WEATHER)
+else:
+    os.environ.pop("SATDRAG_SPACE_WEATHER", None)
+    _empty_cache = tempfile.mkdtemp(prefix="satdrag-test-no-sw-")
+    atexit.register(shutil.rmtree, _empty_cache, ignore_errors=True)
+    os.environ["XDG_CACHE_HOME"] = _empty_cache
 
 if os.environ.get("SATDRAG_TEST_CACHE", "").lower() != "off":
     _cache = tempfile.mkdtemp(prefix="satdrag-test-cache-")

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared_data import needs_space_weather
 
 import satdrag_jax as sd
 from satdrag_jax.atmosphere.laws import (
@@ -140,6 +141,7 @@ def _fit(obs, **kw):
     return sd.fit(obs, "kosmos482", **kw)
 
 
+@needs_space_weather
 @pytest.mark.slow
 def test_recovers_a_known_history_that_follows_the_solar_flux():
     """Data made with ln factor = 0.7 ln F10.7a (+ const) at the knots and TLE-sized noise,
@@ -207,6 +209,7 @@ def test_a_constant_history_is_the_plain_model():
     assert dh.smoothing == pytest.approx(density_history.default_smoothing(KNOTS, SPAN_DAYS))
 
 
+@needs_space_weather
 def test_a_factor_in_time_is_a_change_of_clock():
     """A density factor f(t) the same at every height multiplies every averaged rate, so the
     decay with it is the decay without it on the clock T(t) = integral of f from 0 to t:
@@ -233,6 +236,7 @@ def test_a_factor_in_time_is_a_change_of_clock():
     np.testing.assert_allclose(hp_f[:-1], hp_1[:-1], rtol=0, atol=1e-7)
 
 
+@needs_space_weather
 def test_misfit_gradient_in_the_knots_matches_central_differences():
     """d(0.5 |r|^2)/dx, x = (log eps, the K - 1 mean-free knot coordinates): the fit's own
     forward-mode Jacobian (through the adaptive solver and the spline, at the point its solver
@@ -280,6 +284,7 @@ def test_misfit_gradient_in_the_knots_matches_central_differences():
 
 
 # --------------------------------------------------------------------------- satdrag fit
+@needs_space_weather
 def test_cli_density_history_json_and_plot(tmp_path, capsys):
     csv = tmp_path / "synthetic.csv"
     write_csv(synthetic(_true_log_factor(), seed=4), csv)

@@ -13,12 +13,13 @@ gradients, the synthetic recovery from exact-model data, the averaged Kosmos fit
 
 import functools
 import json
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared_data import KOSMOS_TLE as KOSMOS
+from _shared_data import needs_kosmos_tle
 
 import satdrag_jax as sd
 from satdrag_jax.cli import main
@@ -27,7 +28,6 @@ from satdrag_jax.estimation import decay
 from satdrag_jax.estimation.observations import Observations, load_observations
 from satdrag_jax.params import split
 
-KOSMOS = Path(sd.__file__).parent / "data" / "kosmos482_6073.tle"
 slow = pytest.mark.slow  # compiles the averaged or exact model's derivatives
 
 # --------------------------------------------------------------------------- item 1: gradients
@@ -174,6 +174,7 @@ def _pull(res, true):
     return {k: (res.params[k] - v) / res.stderr[k] for k, v in true.items()}
 
 
+@needs_kosmos_tle
 @pytest.mark.slow
 def test_synthetic_recovery_within_the_reported_uncertainty():
     """Laplace-model data (Kosmos 482 epochs, known H and eps, seeded noise) fitted with the
@@ -197,6 +198,7 @@ def test_synthetic_recovery_within_the_reported_uncertainty():
     assert np.max(np.abs(np.mean(pulls, axis=0))) < 2.0
 
 
+@needs_kosmos_tle
 def test_default_weights_recover_and_estimate_the_noise():
     """Default settings (span weights, misfit scales estimated by the fit): still unbiased
     within 3 standard errors, and the estimated scales are the weighted rms misfits."""
@@ -210,6 +212,7 @@ def test_default_weights_recover_and_estimate_the_noise():
         assert 0.3 * NOISE[q] < res.sigma[q] < 3.0 * NOISE[q]
 
 
+@needs_kosmos_tle
 def test_fit_reuses_its_compilation_and_reports_relative_times():
     """A second data set of the same length (and no absolute epochs) reuses the compiled
     solver; without epochs there is no date, but the time to re-entry is given."""
@@ -243,6 +246,7 @@ def _check_kosmos(res):
     assert 0.0 < res.reentry_stderr_days < 30.0
 
 
+@needs_kosmos_tle
 def test_kosmos482_converges_from_a_start_50_percent_away():
     obs = kosmos()
     assert obs.t_days.shape[0] == 230
@@ -262,6 +266,7 @@ def test_kosmos482_converges_from_a_start_50_percent_away():
     assert curves["fit_e"][0] == pytest.approx(obs.e[0], abs=1e-12)  # starts on the first
 
 
+@needs_kosmos_tle
 @slow
 def test_kosmos482_averaged_model_agrees_with_laplace():
     """The averaged model (valid at every e; laplace leaves its domain below e ~ 0.1) gives
@@ -306,6 +311,7 @@ def test_recovery_from_exact_model_data_with_the_averaged_model():
 
 
 # --------------------------------------------------------------------------- satdrag fit
+@needs_kosmos_tle
 def test_cli_fit_json_and_plot(tmp_path, capsys):
     png = tmp_path / "fit.png"
     rc = main(["fit", str(KOSMOS), "--model", "laplace", "--json", "--plot", str(png)])
@@ -336,6 +342,7 @@ def test_cli_fit_json_and_plot(tmp_path, capsys):
         (["fit", "{short}"], "too few"),
     ],
 )
+@needs_kosmos_tle
 def test_cli_fit_bad_input_is_one_line_and_exit_2(argv, words, tmp_path, capsys):
     lines = KOSMOS.read_text().splitlines()
     bad = tmp_path / "bad.tle"
@@ -350,6 +357,7 @@ def test_cli_fit_bad_input_is_one_line_and_exit_2(argv, words, tmp_path, capsys)
     assert words in err
 
 
+@needs_kosmos_tle
 def test_cli_fit_rejects_a_model_without_history(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["fit", str(KOSMOS), "--model", "analytic"])

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared_data import needs_space_weather
 
 import satdrag_jax as sd
 from satdrag_jax import params
@@ -141,6 +142,7 @@ def test_jit_vmap_and_gradient_in_r1():
 
 # --- the scenario --------------------------------------------------------------------------
 
+@needs_space_weather
 def test_activity_from_keys_date_and_defaults():
     def split(**kw):
         return params.split(sd.load_scenario("paper-1", **{"atmosphere.model": "msis", **kw}))[0]
@@ -153,8 +155,9 @@ def test_activity_from_keys_date_and_defaults():
     assert config.msis == (150.0, 150.0, 15.0, None) and "atmosphere.f107" not in values
     with pytest.raises(ScenarioError, match=r"atmosphere.date = '2030-05-17'.*no ap.*atmosphere.ap"):
         split(**{"atmosphere.date": "2030-05-17"})  # monthly forecast: no Ap
-    assert split(**{"atmosphere.date": "2030-05-17", "atmosphere.ap": 12.0}).msis == (79.1, 79.4, 12.0, 137)
-    for date, words in (("2003-13-01", "ISO date"), ("1950-01-01", "covers 1957-10-01 to 2040-12-31")):
+    # The monthly row of 2030-05-01 (F10.7_OBS 70.9, F10.7_OBS_CENTER81 71.2) holds for May.
+    assert split(**{"atmosphere.date": "2030-05-17", "atmosphere.ap": 12.0}).msis == (70.9, 71.2, 12.0, 137)
+    for date, words in (("2003-13-01", "ISO date"), ("1950-01-01", "covers 1998-07-01 to 2041-10-31")):
         with pytest.raises(ScenarioError, match=words):
             split(**{"atmosphere.date": date})
     with pytest.raises(ScenarioError, match=r"atmosphere.f107 = -1.0"):
@@ -177,13 +180,13 @@ def test_density_at_r1_from_nrlmsis_when_rho1_is_left_out():
         sc.replace(**{"atmosphere.model": "exponential"})
 
 
-def test_activity_is_static_and_pymsis_is_optional(monkeypatch):
+def test_activity_is_static_and_a_missing_pymsis_is_one_clear_error(monkeypatch):
     with pytest.raises(ScenarioError, match="atmosphere.f107: the msis profile is tabulated"):
         sd.as_function("paper-1-msis", ("atmosphere.f107",), model="analytic")(jnp.array([160.0]))
     monkeypatch.setitem(sys.modules, "pymsis", None)  # import pymsis now fails
     sc = sd.load_scenario("paper-1-msis", **{"atmosphere.f107": 151.25})  # not yet tabulated
     config, values = params.split(sc)  # no pymsis needed to load or split
-    with pytest.raises(ScenarioError, match=r"pymsis.*pip install 'satdrag_jax\[msis\]'"):
+    with pytest.raises(ScenarioError, match=r"needs the package pymsis: pip install pymsis"):
         params.build(values, config)
     assert msis_table.cache_info().currsize > 0
 

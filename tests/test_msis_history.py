@@ -1,8 +1,8 @@
 """The msis atmosphere driven by the solar-flux history (``atmosphere.activity = "history"``).
 
 The law :class:`~satdrag_jax.atmosphere.ActivityLogSpline` interpolates the NRLMSIS profile in
-``ln F10.7a`` between tabulated fluxes and reads the flux from the packaged space-weather file
-at the state's time. Here: the file is read as documented, the table reproduces pymsis at and
+``ln F10.7a`` between tabulated fluxes and reads the flux from the space-weather file (the shared
+SW-All.csv, ``tests/_shared_data.py``) at the state's time. Here: the file is read as documented, the table reproduces pymsis at and
 between its fluxes, a constant flux through the history path is the static profile (tables and a
 run), the invariants hold and the decay follows the flux, and the scenario keys validate.
 
@@ -12,12 +12,13 @@ that compile the averaged model are marked ``slow``.
 """
 
 import datetime
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared_data import KOSMOS_TLE as KOSMOS
+from _shared_data import needs_kosmos_tle, needs_space_weather
 
 import satdrag_jax as sd
 from satdrag_jax import params
@@ -33,8 +34,7 @@ from satdrag_jax.propagators import averaged
 from satdrag_jax.scenario import ScenarioError
 
 pytest.importorskip("pymsis")
-
-KOSMOS = Path(sd.__file__).parent / "data" / "kosmos482_6073.tle"
+pytestmark = needs_space_weather
 slow_tier = pytest.mark.slow  # tabulates nine fluxes and compiles the averaged model
 R1 = 6520.0
 AP = 15.0
@@ -51,25 +51,46 @@ def _law(table, flux, r1=R1):
     return ActivityLogSpline.from_table(table, np.full(3, float(flux)), r1)
 
 
+def _raw_rows():
+    """The shared SW-All.csv read here with the csv module alone: ``{date: row}``."""
+    import csv
+
+    with open(SW.load_space_weather().path, newline="") as fh:
+        return {r["DATE"]: r for r in csv.DictReader(fh)}
+
+
 def test_flux_history_reads_the_space_weather_file():
+    rows = _raw_rows()
+    observed = sorted(d for d, r in rows.items() if r["F10.7_DATA_TYPE"] in ("OBS", "INT"))
+    monthly = sorted(d for d, r in rows.items() if r["F10.7_DATA_TYPE"] == "PRM")
+    last_obs = datetime.date.fromisoformat(observed[-1])
+    first_forecast = (last_obs + datetime.timedelta(days=1)).isoformat()
+    m1, m2 = monthly[-2], monthly[-1]  # the last two monthly rows, a month apart
+    d2 = datetime.date.fromisoformat(m2)
+    last = datetime.date(d2.year + (d2.month == 12), d2.month % 12 + 1, 1) - datetime.timedelta(days=1)
     f = SW.flux_history("2000-01-02")
-    last = datetime.date(2040, 12, 31)
     assert f.size == (last - datetime.date(2000, 1, 2)).days + 1
-    # Daily rows: the file's f107_obs_center81 of the day (2000-01-02 and 2023-05-15, the
-    # last observed day, and 2023-05-16, the first day of the forecast).
-    day = {d: (datetime.date.fromisoformat(d) - datetime.date(2000, 1, 2)).days
-           for d in ("2000-01-02", "2023-05-15", "2023-05-16", "2040-11-01", "2040-12-01")}
-    assert f[day["2000-01-02"]] == 165.9
-    assert f[day["2023-05-15"]] == 150.6 and f[day["2023-05-16"]] == 150.8
+
+    def day(d):
+        return (datetime.date.fromisoformat(d) - datetime.date(2000, 1, 2)).days
+
+    def center81(d):
+        return float(rows[d]["F10.7_OBS_CENTER81"])
+
+    # Daily rows: the file's F10.7_OBS_CENTER81 of the day (the first day, the last observed
+    # day and the first day of the daily forecast).
+    for d in ("2000-01-02", observed[-1], first_forecast):
+        assert f[day(d)] == center81(d), d
     # Monthly forecast rows: their values on the first of the month, linear in between, the
     # last held to the end of its month.
-    assert f[day["2040-11-01"]] == 67.7 and f[day["2040-12-01"]] == 66.8
-    mid = day["2040-11-01"] + 15
-    assert abs(f[mid] - (67.7 + (66.8 - 67.7) * 15 / 30)) < 1e-12
-    assert f[-1] == 66.8
+    assert f[day(m1)] == center81(m1) and f[day(m2)] == center81(m2)
+    mid, span = day(m1) + 15, day(m2) - day(m1)
+    assert abs(f[mid] - (center81(m1) + (center81(m2) - center81(m1)) * 15 / span)) < 1e-12
+    assert f[-1] == center81(m2)
     assert f.min() > 60.0 and f.max() < 240.0 and not f.flags.writeable
-    with pytest.raises(ValueError, match="covers 1957-10-01 to 2040-12-31"):
-        SW.flux_history("2041-01-01")
+    first = min(rows)
+    with pytest.raises(ValueError, match=f"covers {first} to {last.isoformat()}"):
+        SW.flux_history((last + datetime.timedelta(days=1)).isoformat())
 
 
 def test_ap_factor_is_the_81_day_mean_density_response_to_the_daily_ap():
@@ -78,8 +99,8 @@ def test_ap_factor_is_the_81_day_mean_density_response_to_the_daily_ap():
     (the October 2003 storms, daily Ap up to 204) against the same mean taken directly from
     msis_global_mean (64 latitudes, each day's own F10.7a): the grid (16 latitudes, linear
     in ln F10.7a and in Ap) is within 2e-4 of it (measured 2.6e-6 there, 3.9e-5 on 2009-06-01,
-    6.9e-6 on 2017-09-10); after the file's daily Ap
-    ends (2023-06-29) the factor is 1; it is read-only and on the flux history's days."""
+    6.9e-6 on 2017-09-10); after the file's daily Ap ends (its last daily forecast row) the
+    factor is 1; it is read-only and on the flux history's days."""
     date, ap = "2000-01-02", 10.0
     s = M.ap_log_factor_history(date, ap)
     f = SW.flux_history(date)
@@ -87,17 +108,18 @@ def test_ap_factor_is_the_81_day_mean_density_response_to_the_daily_ap():
     start = datetime.date(2000, 1, 2)
     day = (datetime.date(2003, 11, 15) - start).days
     half = M.MSIS_AP_WINDOW_DAYS // 2
-    rows = dict(zip(*SW.space_weather_table()))
+    rows = _raw_rows()
     q = []
     for k in range(day - half, day + half + 1):
         row = rows[(start + datetime.timedelta(days=k)).isoformat()]
         alt = np.array([M.MSIS_AP_REFERENCE_KM])
-        num = M.msis_global_mean(alt, f[k], f[k], float(row["ap_avg"]))[0]
+        num = M.msis_global_mean(alt, f[k], f[k], float(row["AP_AVG"]))[0]
         q.append(num / M.msis_global_mean(alt, f[k], f[k], ap)[0])
     direct = np.log(np.mean(q))
     assert direct > 0.03  # the storms: the density well above Ap = 10's
     assert abs(s[day] - direct) < 2e-4, (s[day], direct)
-    late = (datetime.date(2023, 6, 29) - start).days + half + 1
+    last_daily = max(d for d, r in rows.items() if r["F10.7_DATA_TYPE"] == "PRD" and r["AP_AVG"])
+    late = (datetime.date.fromisoformat(last_daily) - start).days + half + 1
     assert np.all(s[late:] == 0.0)
     assert np.any(s[:late] != 0.0)
 
@@ -243,7 +265,7 @@ def kosmos_prm():
 
 def test_the_scenario_reads_the_history_from_its_date(kosmos_prm):
     _, config, values, prm = kosmos_prm
-    assert config.msis_history == ("2000-01-02", 10.0) and config.msis is None
+    assert config.msis_history == ("2000-01-02", 10.0, SW.load_space_weather()) and config.msis is None
     law = prm.atmosphere
     day = hours_to_tau(24.0, values["atmosphere.r1_km"])
     start = values["atmosphere.date_offset_days"]
@@ -344,13 +366,15 @@ def test_scenario_keys_validate():
             "atmosphere.date": "2000-01-02"}
     sc = sd.load_scenario("paper-1", **base)
     config, values = params.split(sc)
-    assert config.msis_history == ("2000-01-02", 15.0) and "atmosphere.date_offset_days" not in values
+    sw = SW.load_space_weather()
+    assert config.msis_history == ("2000-01-02", 15.0, sw) and "atmosphere.date_offset_days" not in values
     no_date = {k: v for k, v in base.items() if k != "atmosphere.date"}
     cases = (
         ({"atmosphere.activity": "history"}, "needs atmosphere.model = 'msis'"),
         (no_date, "give atmosphere.date"),
         ({**base, "atmosphere.f107a": 150.0}, "atmosphere.f107a = 150.0: with atmosphere.activity"),
-        ({**base, "atmosphere.date": "2041-02-01"}, "covers 1957-10-01 to 2040-12-31"),
+        ({**base, "atmosphere.date": sw.end_date.isoformat()},
+         f"covers {sw.first_date} to {sw.end_date - datetime.timedelta(days=1)}"),
         ({"atmosphere.model": "msis", "atmosphere.date_offset_days": 1.0}, "only with"),
         ({**base, "atmosphere.activity": "daily"}, "must be one of 'constant', 'history'"),
         ({**base, "atmosphere.date_offset_days": -1.0}, "must be in"),
@@ -364,13 +388,14 @@ def test_scenario_keys_validate():
             sd.load_scenario("paper-1", **overrides)
     assert not config.msis_ap_history
     config, _ = params.split(sd.load_scenario("paper-1", **base, **{"atmosphere.geomagnetic": "history"}))
-    assert config.msis_ap_history and config.msis_history == ("2000-01-02", 15.0)
+    assert config.msis_ap_history and config.msis_history == ("2000-01-02", 15.0, sw)
     # A constant activity stays the static table (and the key may be given).
     config, _ = params.split(sd.load_scenario("paper-1-msis", **{"atmosphere.activity": "constant"}))
     assert config.msis == (150.0, 150.0, 15.0, None) and config.msis_history is None
 
 
 @slow_tier
+@needs_kosmos_tle
 def test_kosmos482_follows_the_observed_decay_far_closer_than_the_exponential():
     """The packaged eps, flux exponent and flux curvature (the fit's, averaged model, with the
     daily Ap's response) against the 2000-2025 TLEs: rms timing residual (span weights)
@@ -397,6 +422,7 @@ def kosmos_msis_fit():
 
 
 @slow_tier
+@needs_kosmos_tle
 def test_kosmos482_msis_fit_predicts_a_reentry_in_2025(kosmos_msis_fit):
     res = kosmos_msis_fit
     day = np.datetime64(res.predicted_reentry_utc)
@@ -405,6 +431,7 @@ def test_kosmos482_msis_fit_predicts_a_reentry_in_2025(kosmos_msis_fit):
 
 
 @slow_tier
+@needs_kosmos_tle
 @pytest.mark.xfail(strict=True, reason=(
     "Levenberg-Marquardt stops at the solver's noise floor ('no step lowers the cost'), "
     "short of its decrement test: started at the packaged values it ends at flux_exponent "

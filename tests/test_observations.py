@@ -3,10 +3,11 @@
 import json
 import math
 import warnings
-from importlib import resources
 
 import numpy as np
 import pytest
+from _shared_data import KOSMOS_TLE as KOSMOS
+from _shared_data import needs_kosmos_tle
 
 from satdrag_jax.constants import R_E_KM
 from satdrag_jax.estimation.observations import (
@@ -17,9 +18,6 @@ from satdrag_jax.estimation.observations import (
     read_tle,
     write_csv,
 )
-
-# The installed package's copy (not ../shared): what a user of the wheel reads.
-KOSMOS = resources.files("satdrag_jax") / "data" / "kosmos482_6073.tle"
 
 # WGS72, the constants SGP4 uses (Hoots and Roehrich, Spacetrack Report No. 3).
 WGS72_MU_KM3_S2 = 398600.8
@@ -64,6 +62,7 @@ def write(tmp_path, name, lines):
 # --------------------------------------------------------------------------- the real file
 
 
+@needs_kosmos_tle
 def test_kosmos482_matches_the_data_readme():
     obs = load_observations(KOSMOS)
     assert isinstance(obs, Observations)
@@ -87,6 +86,7 @@ def test_kosmos482_matches_the_data_readme():
     assert obs.e[-1] < obs.e[0] and np.all(obs.ha_km > obs.hp_km)
 
 
+@needs_kosmos_tle
 def test_semi_major_axis_is_sgp4s_brouwer_mean():
     """a_km is the Brouwer mean semi-major axis SGP4 derives, not Kepler's law on the Kozai
     mean motion: the two differ by the J2 term, ~1e-4 relative here, well resolved."""
@@ -182,6 +182,7 @@ def test_an_empty_tle_file_is_an_error(tmp_path):
 # --------------------------------------------------------------------------- CSV
 
 
+@needs_kosmos_tle
 def test_csv_round_trip_is_exact(tmp_path):
     obs = read_tle(KOSMOS)
     path = tmp_path / "kosmos.csv"
