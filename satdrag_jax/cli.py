@@ -14,6 +14,11 @@
         [--model M] [--set ...] [--out FILE] [--chunk N] [--resume] [--json] [--plot FILE.png]
     satdrag fit OBSERVATIONS [--scenario S] [--params K,K] [--model M] [--plot FILE.png] [--json]
         [--density-history [--knots N] [--smoothing LAMBDA]]
+    satdrag space-weather [--download [--url URL]] [--json]
+
+Every command that reads a scenario or observations also takes ``--space-weather FILE``: the
+CelesTrak SW-All.csv that dated NRLMSIS scenarios read (otherwise ``$SATDRAG_SPACE_WEATHER``,
+then the user cache that ``satdrag space-weather --download`` fills).
 
 Bad input (an unknown key, a value out of range, a malformed file) prints one line naming the
 field, its value and what is allowed, and exits with status 2; never a traceback.
@@ -22,6 +27,8 @@ field, its value and what is allowed, and exits with status 2; never a traceback
 from __future__ import annotations
 
 import argparse
+import contextlib
+import datetime
 import json
 import math
 import os
@@ -30,6 +37,8 @@ import time
 import warnings
 
 from . import params, studies
+from .atmosphere import space_weather as space_weather_lookup
+from .atmosphere.space_weather import SpaceWeatherError
 from .constants import R_E_KM
 from .estimation import fit
 from .estimation.observations import ObservationError, load_observations
@@ -566,6 +575,42 @@ def _cmd_fit(args):
     return 0 if res.converged else 1
 
 
+def _space_weather_source(args) -> str:
+    """Which of the lookup's ways gives the file (the explicit option wins, the cache is last)."""
+    if args.space_weather is not None:
+        return "--space-weather"
+    if os.environ.get(space_weather_lookup.SPACE_WEATHER_ENV):
+        return "$" + space_weather_lookup.SPACE_WEATHER_ENV
+    return "cache"
+
+
+def _cmd_space_weather(args):
+    downloaded = None
+    if args.download:
+        downloaded = space_weather_lookup.download_space_weather(args.url)
+        sw = space_weather_lookup.load_space_weather(downloaded)
+        source = "download"
+    else:
+        if args.url is not None:
+            raise ScenarioError(f"--url {args.url!r}: only with --download")
+        sw = space_weather_lookup.load_space_weather()
+        source = _space_weather_source(args)
+    used = space_weather_lookup.locate_space_weather() if downloaded is not None else sw.path
+    if args.json:
+        print(_json({"path": str(sw.path), "source": source, "url": args.url if downloaded else None,
+                     "first_date": sw.first_date.isoformat(),
+                     "last_observed": sw.last_observed.isoformat(), "age_days": sw.age_days(),
+                     "last_date": (sw.end_date - datetime.timedelta(days=1)).isoformat(),
+                     "used": str(used)}))
+        return 0
+    if downloaded is not None:
+        print(f"downloaded {args.url} to {downloaded}")
+    print(sw.describe())
+    if downloaded is not None and used.resolve() != downloaded.resolve():
+        print(f"note: the lookup uses {used} ({_space_weather_source(args)}), not the cache")
+    return 0
+
+
 def _whole_number(minimum, too_small):
     """An argparse type: a whole number ``>= minimum``; ``too_small`` formats ``{value}``."""
 
@@ -607,6 +652,14 @@ def _add_study_options(p, models):
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from the chunks saved beside --out")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_space_weather_option(p)
+
+
+def _add_space_weather_option(p):
+    p.add_argument("--space-weather", metavar="FILE", default=None,
+                   help="CelesTrak SW-All.csv for dated NRLMSIS scenarios (default: "
+                   f"${space_weather_lookup.SPACE_WEATHER_ENV}, then the user cache that "
+                   "`satdrag space-weather --download` fills)")
 
 
 _MODEL_HELP = ("exact (the equations integrated revolution by revolution), averaged (averaged "
@@ -628,11 +681,13 @@ def build_parser():
     p.add_argument("--model", default="exact", choices=MODELS, help=_MODEL_HELP)
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_space_weather_option(p)
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("compare", help="run every model on one scenario and tabulate them")
     p.add_argument("scenario", help="built-in name or path to a TOML file")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_space_weather_option(p)
     p.set_defaults(func=_cmd_compare)
     p = sub.add_parser("figure", help="redraw the paper's Figure 1 or 2 from the models")
     p.add_argument("figure", choices=("paper-fig1", "paper-fig2"), help="which figure")
@@ -642,6 +697,7 @@ def build_parser():
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser("show", help="print a scenario as TOML, every key with its doc and unit")
     p.add_argument("scenario", help="built-in name or path to a TOML file")
+    _add_space_weather_option(p)
     p.set_defaults(func=_cmd_show)
     p = sub.add_parser("keys", help="list the scenario keys: type, unit, default and doc")
     p.add_argument("section", nargs="?", help="only this section's keys (orbit, atmosphere, "
@@ -652,6 +708,7 @@ def build_parser():
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a value")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw the phase plane (gamma, d gamma/d tau)")
+    _add_space_weather_option(p)
     p.set_defaults(func=_cmd_attitude)
     p = sub.add_parser("sweep", help="full factorial grid over scenario keys, to a file")
     _add_study_options(p, MODELS)
@@ -691,7 +748,18 @@ def build_parser():
                    help="weight of the roughness penalty LAMBDA * integral of s''(t)^2 dt, t in "
                    "years (>= 0; default: a prior of a solar cycle's roughness, "
                    "satdrag_jax.estimation.default_smoothing, 50 for 26 knots over 25 years)")
+    _add_space_weather_option(p)
     p.set_defaults(func=_cmd_fit)
+    p = sub.add_parser("space-weather", help="which space-weather file the lookup finds, and "
+                       "how old it is; --download fetches CelesTrak's into the user cache")
+    p.add_argument("--download", action="store_true",
+                   help="fetch SW-All.csv into the user cache "
+                   f"({space_weather_lookup.cache_path()})")
+    p.add_argument("--url", default=None, metavar="URL",
+                   help=f"where --download fetches from (default {space_weather_lookup.SPACE_WEATHER_URL})")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_space_weather_option(p)
+    p.set_defaults(func=_cmd_space_weather)
     return parser
 
 
@@ -704,14 +772,21 @@ def main(argv=None) -> int:
     Returns:
         The exit status: 0 on success, 1 when ``run`` ends step_limit or invalid, ``attitude``
         not ok or ``fit`` not converged, 2 ([`EXIT_USAGE`][satdrag_jax.cli.EXIT_USAGE]) for bad input (a
-        [`ScenarioError`][satdrag_jax.scenario.ScenarioError], printed as one line ``satdrag: error:
-        ...``), 130 when interrupted. A usage error exits with status 2 from the parser.
+        [`ScenarioError`][satdrag_jax.scenario.ScenarioError] or a
+        [`SpaceWeatherError`][satdrag_jax.atmosphere.space_weather.SpaceWeatherError], printed as one line
+        ``satdrag: error: ...``), 130 when interrupted. A usage error exits with status 2 from the parser.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
-    except ScenarioError as exc:
+        chosen = getattr(args, "space_weather", None)
+        if chosen is not None and not os.path.isfile(os.path.expanduser(chosen)):
+            raise ScenarioError(f"--space-weather {chosen!r}: no such file")
+        # The choice holds for this command only (main may run many times in one process).
+        with (space_weather_lookup.use_space_weather(chosen) if chosen is not None
+              else contextlib.nullcontext()):
+            return args.func(args)
+    except (ScenarioError, SpaceWeatherError) as exc:
         print(f"satdrag: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -236,6 +236,11 @@ def _open_sidecar(sidecar: Sidecar, sc: Scenario, members: Members, model: str,
         "chunk_size": chunk_size,
         "version": __version__,
     }
+    if sc.values.get("atmosphere.model") == "msis" and "atmosphere.date" in sc.values:
+        # A dated NRLMSIS scenario reads the space-weather file: a resume must read the same.
+        from ..atmosphere.space_weather import load_space_weather
+
+        parts["space_weather"] = hashlib.sha256(load_space_weather().path.read_bytes()).hexdigest()
     manifest = {
         "format": MANIFEST_FORMAT, "kind": members.kind, "scenario": sc.name,
         "model": model, "keys": list(members.names), "n": members.n, "chunk_size": chunk_size,
