@@ -2,7 +2,8 @@
 
     python benchmarks/fit_speed.py [--models averaged,laplace] [--repeats 1]
 
-Each case starts one ``python -c`` process that loads ``satdrag_jax/data/kosmos482_6073.tle``
+Each case starts one ``python -c`` process that loads ``../shared/data/kosmos482_6073.tle``
+(the third-party data beside the repository; ``$SATDRAG_SHARED_DATA`` names another folder)
 and calls ``satdrag_jax.fit(obs, model=M, start=...)`` from a start 50 % away from the
 fitted values (H x 1.5, eps x 0.5), with ``SATDRAG_CACHE_DIR`` set to an empty folder, so the
 wall time includes Python start-up, JAX compilation of the model's Jacobian and every
@@ -27,14 +28,16 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _machine import machine
 
 START = {"atmosphere.H_km": 45.0, "vehicle.eps": 0.8e-6}  # fitted: 29.9 km, 1.667e-6
+SHARED = Path(os.environ.get("SATDRAG_SHARED_DATA")
+              or Path(__file__).resolve().parents[2] / "shared" / "data")
+KOSMOS_TLE = SHARED / "kosmos482_6073.tle"
 
 CHILD = """
 import json, time
 import jax
 jax.config.update("jax_enable_x64", True)
-from pathlib import Path
 import satdrag_jax as sd
-obs = sd.load_observations(Path(sd.__file__).parent / "data" / "kosmos482_6073.tle")
+obs = sd.load_observations({tle!r})
 t0 = time.perf_counter()
 res = sd.fit(obs, model={model!r}, start={start!r})
 print(json.dumps({{"fit_s": time.perf_counter() - t0, "converged": bool(res.converged),
@@ -46,7 +49,9 @@ print(json.dumps({{"fit_s": time.perf_counter() - t0, "converged": bool(res.conv
 def run_case(model: str, cache_dir: str) -> dict:
     env = dict(os.environ)
     env["SATDRAG_CACHE_DIR"] = cache_dir
-    code = CHILD.format(model=model, start=START)
+    if (SHARED / "SW-All.csv").is_file():  # the standard space weather, whatever the user has
+        env["SATDRAG_SPACE_WEATHER"] = str(SHARED / "SW-All.csv")
+    code = CHILD.format(model=model, start=START, tle=str(KOSMOS_TLE))
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                           check=False)

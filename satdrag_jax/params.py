@@ -163,7 +163,7 @@ def msis_atmosphere(config: Config, r1_km):
         ``ln`` of ``rho(r1)`` in kg/m^3.
 
     Raises:
-        ScenarioError: if the optional package pymsis is not installed.
+        ScenarioError: if the package pymsis is not installed.
     """
     try:
         table = msis_table(*config.msis)
@@ -201,7 +201,7 @@ def msis_history_atmosphere(config: Config, r1_km, start_days=0.0, flux_exponent
         start, and ``ln`` of that ``rho(r1)`` in kg/m^3.
 
     Raises:
-        ScenarioError: if the optional package pymsis is not installed.
+        ScenarioError: if the package pymsis is not installed.
     """
     date, ap, sw = config.msis_history
     flux = flux_history(date, sw)
@@ -226,7 +226,7 @@ def build(values: dict, config: Config) -> Params:
 
     Raises:
         ScenarioError: if an msis activity key is among ``values`` (it is static), or the
-            msis atmosphere is used without the optional package pymsis.
+            msis atmosphere is used without the package pymsis.
     """
     for key in MSIS_ACTIVITY_KEYS:
         if key in values:

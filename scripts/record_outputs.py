@@ -22,6 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 KOSMOS_TLE = ROOT.parent / "shared" / "data" / "kosmos482_6073.tle"
+SPACE_WEATHER = ROOT.parent / "shared" / "data" / "SW-All.csv"
 
 
 def is_time(key: str) -> bool:
@@ -101,6 +102,10 @@ def main() -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    from satdrag_jax.atmosphere.space_weather import use_space_weather
+
+    # The dated NRLMSIS scenarios read the shared standard file, so recordings compare.
+    use_space_weather(SPACE_WEATHER)
     rec = {" ".join(argv): record(argv) for argv in commands(args.quick)}
     Path(args.out).write_text(json.dumps(rec, indent=1, sort_keys=True))
     if not args.check:

@@ -12,6 +12,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from _shared_data import SHARED_DATA, needs_kosmos_tle, needs_space_weather
 
 nbformat = pytest.importorskip("nbformat", reason="nbformat is needed to read the notebooks")
 nbclient = pytest.importorskip("nbclient", reason="nbclient is needed to execute the notebooks")
@@ -49,14 +50,18 @@ def test_committed_notebook_has_outputs_and_no_errors(name):
     assert first.startswith("sizes: full"), first
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.slow) if n == "05_real_atmosphere" else n for n in NOTEBOOKS
-])
+#: The notebooks that read the shared data (the Kosmos 482 TLEs; 05 the space weather too).
+SHARED_MARKS = {"03_fit_scale_height": [needs_kosmos_tle],
+                "05_real_atmosphere": [needs_kosmos_tle, needs_space_weather, pytest.mark.slow]}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=SHARED_MARKS.get(n, [])) for n in NOTEBOOKS])
 def test_notebook_executes(name, tmp_path, monkeypatch):
     copy = tmp_path / f"{name}.ipynb"
     shutil.copyfile(NOTEBOOK_DIR / f"{name}.ipynb", copy)
     nb = nbformat.read(copy, as_version=4)
     monkeypatch.setenv("SATDRAG_NOTEBOOK_SMALL", "1")  # inherited by the kernel
+    monkeypatch.setenv("SATDRAG_SHARED_DATA", str(SHARED_DATA))  # the copy runs elsewhere
     client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
                                      resources={"metadata": {"path": str(tmp_path)}})
     try:

@@ -166,7 +166,6 @@ def test_age_and_describe(tmp_path):
 def test_a_compiled_run_follows_the_file_it_was_built_from(tmp_path):
     """Two files in one process: the same scenario runs with each file's flux, and switching
     back reuses nothing of the other (the flux history is a compiled constant)."""
-    pytest.importorskip("pymsis")
     low = write_sw(tmp_path / "low.csv", center81=100.0)
     high = write_sw(tmp_path / "high.csv", center81=120.0)
     keys = {"atmosphere.model": "msis", "atmosphere.activity": "history",
