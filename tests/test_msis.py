@@ -269,3 +269,44 @@ def test_gradient_and_batch_through_a_model():
     single = [float(sd.run(sd.load_scenario("paper-1-msis", **{"orbit.e0": v}), model="analytic").t_hours)
               for v in e0]
     np.testing.assert_allclose(batch.t_hours, single, rtol=1e-12)
+
+
+# --- the tables on disk -----------------------------------------------------------------------
+
+def test_tables_are_kept_on_disk_keyed_by_their_inputs(tmp_path, monkeypatch):
+    """A profile and an Ap grid are written once under $SATDRAG_CACHE_DIR/msis and read back
+    (pymsis is not called again); other inputs are another file; a corrupt file is computed
+    again and rewritten; ``off`` writes nothing."""
+    from satdrag_jax.atmosphere import msis as M
+
+    monkeypatch.setenv("SATDRAG_CACHE_DIR", str(tmp_path))
+    folder = tmp_path / "msis"
+    table = M.msis_table.__wrapped__(123.0, 124.0, 7.0, 45)  # past the in-memory cache
+    files = sorted(folder.iterdir())
+    assert [f.name.split("-")[0] for f in files] == ["profile"] and files[0].suffix == ".npz"
+
+    def boom(*args, **kwargs):
+        raise AssertionError("pymsis called although the table is on disk")
+
+    real = M.msis_global_mean
+    monkeypatch.setattr(M, "msis_global_mean", boom)
+    again = M.msis_table.__wrapped__(123.0, 124.0, 7.0, 45)
+    np.testing.assert_array_equal(again.ln_rho, table.ln_rho)
+    np.testing.assert_array_equal(again.slope_per_km, table.slope_per_km)
+    with pytest.raises(AssertionError, match="pymsis called"):
+        M.msis_table.__wrapped__(123.0, 124.0, 8.0, 45)  # another Ap: not on disk
+    monkeypatch.setattr(M, "msis_global_mean", real)
+    files[0].write_bytes(b"not an npz file")
+    rewritten = M.msis_table.__wrapped__(123.0, 124.0, 7.0, 45)
+    np.testing.assert_array_equal(rewritten.ln_rho, table.ln_rho)
+    monkeypatch.setattr(M, "msis_global_mean", boom)
+    np.testing.assert_array_equal(M.msis_table.__wrapped__(123.0, 124.0, 7.0, 45).ln_rho,
+                                  table.ln_rho)  # the rewritten file reads
+    # The Ap response grid, the same way; no temporary file is left behind.
+    grid = M._ap_response.__wrapped__((100.0, 120.0), (5.0, 10.0))
+    assert grid.shape == (2, 2) and grid[0, 1] > grid[0, 0] and grid[1, 0] > grid[0, 0]
+    assert sorted(f.name.split("-")[0] for f in folder.iterdir()) == ["ap", "profile"]
+    monkeypatch.setenv("SATDRAG_CACHE_DIR", "off")
+    monkeypatch.setattr(M, "msis_global_mean", real)
+    M.msis_table.__wrapped__(123.0, 124.0, 9.0, 45)
+    assert len(list(folder.iterdir())) == 2
