@@ -433,11 +433,6 @@ def test_kosmos482_msis_fit_predicts_a_reentry_in_2025(kosmos_msis_fit):
 
 @slow_tier
 @needs_kosmos_tle
-@pytest.mark.xfail(strict=True, reason=(
-    "Levenberg-Marquardt stops at the solver's noise floor ('no step lowers the cost'), "
-    "short of its decrement test: started at the packaged values it ends at flux_exponent "
-    "-0.3548, 0.18 standard errors from the packaged -0.3326 (the fit from eps = 1.667e-6, "
-    "beta = gamma = 0)"))
 def test_kosmos482_msis_fit_returns_the_packaged_values(kosmos_msis_fit):
     """A fit started at its own optimum stays there, to a tenth of its standard error."""
     res = kosmos_msis_fit
