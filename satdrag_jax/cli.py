@@ -98,8 +98,15 @@ def _setup_jax():
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    cache = os.environ.get("SATDRAG_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "satdrag_jax"))
-    if cache and cache.lower() != "off":
+    # One cache root for compiled programs and the NRLMSIS tables ($SATDRAG_CACHE_DIR, else
+    # the platformdirs user cache): warm runs then skip both the compilation and pymsis.
+    root = os.environ.get("SATDRAG_CACHE_DIR")
+    if root is None:
+        import platformdirs
+
+        root = str(platformdirs.user_cache_path("satdrag"))
+    cache = None if root.lower() == "off" else os.path.join(os.path.expanduser(root), "jax")
+    if cache:
         try:
             os.makedirs(cache, exist_ok=True)
             jax.config.update("jax_compilation_cache_dir", cache)

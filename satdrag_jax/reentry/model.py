@@ -17,13 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..atmosphere.msis import (
-    MSIS_ANNUAL_DAYS,
     MSIS_AP_GRID,
-    MSIS_AP_LATITUDES,
-    MSIS_AP_REFERENCE_KM,
-    MSIS_LONGITUDES,
     ActivityLogSpline,
     msis_activity_table,
+    msis_ap_response,
     msis_flux_nodes,
 )
 from ..constants import R_E_KM, hours_to_tau
@@ -53,30 +50,15 @@ def profile_table():
 
 @functools.lru_cache(maxsize=1)
 def ap_response():
-    """``ln rho`` of the global mean at 200 km on the table's fluxes x ``MSIS_AP_GRID``.
+    """NRLMSIS's response to the daily Ap at the table's fluxes ([`msis_ap_response`][satdrag_jax.atmosphere.msis.msis_ap_response]).
 
     Returns:
         ``(ln_flux, aps, ln_rho)``: the grid's ``ln F10.7a``, its Ap values, and
         ``ln rho(F, Ap) - ln rho(F, AP_REFERENCE)``, shape ``(fluxes, aps)``.
     """
-    import pymsis
-
     fluxes = np.asarray(profile_table().flux)
     aps = np.union1d(MSIS_AP_GRID, [AP_REFERENCE])
-    x, w = np.polynomial.legendre.leggauss(MSIS_AP_LATITUDES)
-    lat = np.degrees(np.arcsin(x))
-    lon = np.arange(MSIS_LONGITUDES) * (360.0 / MSIS_LONGITUDES)
-    ln_rho = np.zeros((fluxes.size, aps.size))
-    for i, fa in enumerate(fluxes):
-        total = np.zeros(aps.size)
-        for day in MSIS_ANNUAL_DAYS:
-            when = np.full(aps.size, np.datetime64("2001-01-01T00:00") + np.timedelta64(day - 1, "D"))
-            out = pymsis.calculate(when, lon, lat, np.array([MSIS_AP_REFERENCE_KM]),
-                                   np.full(aps.size, fa), np.full(aps.size, fa),
-                                   np.repeat(aps[:, None], 7, axis=1), version=2.1)
-            rho = out[:, :, :, 0, pymsis.Variable.MASS_DENSITY].astype(np.float64)
-            total += np.einsum("dij,j->d", rho, 0.5 * w) / lon.size
-        ln_rho[i] = np.log(total)
+    ln_rho = np.asarray(msis_ap_response(tuple(fluxes), tuple(aps)))
     ref = int(np.flatnonzero(aps == AP_REFERENCE)[0])
     return np.log(fluxes), aps, ln_rho - ln_rho[:, ref:ref + 1]
 
