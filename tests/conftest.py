@@ -5,7 +5,8 @@ sharded and distributed runs) and in new closures of the same function (``as_fun
 test). JAX's persistent compilation cache, in a directory made fresh for each session, lets
 each identical program compile once per session. Nothing outlives the session, so every CI
 run still compiles from scratch. ``SATDRAG_TEST_CACHE=off`` turns it off. The same folder
-holds the NRLMSIS tables on disk (``$SATDRAG_CACHE_DIR/msis``), so they too are computed once
+root holds the NRLMSIS tables on disk (``$SATDRAG_CACHE_DIR/msis``; the programs are in its
+``jax/``, where the command line looks), so they too are computed once
 per session and never come from a user's cache.
 
 Space weather: the session reads the shared ``SW-All.csv`` beside the repository
@@ -36,7 +37,7 @@ else:
 if os.environ.get("SATDRAG_TEST_CACHE", "").lower() != "off":
     _cache = tempfile.mkdtemp(prefix="satdrag-test-cache-")
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
-    jax.config.update("jax_compilation_cache_dir", _cache)
+    jax.config.update("jax_compilation_cache_dir", os.path.join(_cache, "jax"))  # as the CLI
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     os.environ["SATDRAG_CACHE_DIR"] = _cache  # read by the command line, in and out of process
