@@ -1,0 +1,254 @@
+"""Re-entry hindcasts on real objects: predict as one could have, score against what happened.
+
+    python benchmarks/reentry_hindcast.py [--n 1000] [--data ../shared/data] [--quick]
+
+For every object of ``DATA/reentry/objects.json`` and Kosmos 482, at 90, 30, 10 and 3 days
+before the real re-entry, ``satdrag_jax.predict_reentry(..., as_of=truth - h)`` sees only the
+sets and space weather before that date. A horizon counts where the data reach it: a set
+within ``max(3, h / 3)`` days before the as-of date (the predictor's own rule for enough
+data); elsewhere the row says so and is not scored. Kosmos 482's sets stop 128 days out, so it
+is scored from its last set (as of 2025-01-02T12:00Z), and Tiangong 1 from its 2017-Q4 sets
+alone as well.
+
+Scoring: the error is the ensemble median minus the re-entry, in % of the remaining lifetime
+(truth minus as-of). A re-entry known only to the day (``reentry_window_utc``; Kosmos 482's
+date) is scored against that window: the error is the distance from the median to it, and the
+5-95 % window holds it when the two overlap. A case with no date (``manoeuvring``,
+``insufficient_data``) counts as an infinite error and a miss. Medians are pooled over the
+cases.
+
+The ensemble's spread of ``ln B`` is validated out of sample: a first pass makes the central
+prediction of every case; each object's ensemble then uses the spread calibrated on the other
+objects' cases (the 90th percentile of ``|ln(T_true / T_central)|`` over 1.645), so no object
+helps set its own window. The library's default, ``LN_B_SPREAD``, is compared with the spread
+calibrated on all of them.
+
+Writes ``benchmarks/results/reentry_hindcast.md`` (tables), ``reentry_hindcast.json`` (every
+case) and ``reentry_hindcast.png`` (errors and windows), and the fan chart of one case,
+``reentry_fan.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _machine import machine
+
+ROOT = Path(__file__).resolve().parents[1]
+HORIZONS = (90, 30, 10, 3)
+SCORED = (30, 10, 3)  # the horizons the summary pools (90 days is reported beside)
+KOSMOS_AS_OF = "2025-01-02T12:00:00Z"
+
+
+def cases(data: Path):
+    """``(label, object, file, as_of, truth_lo, truth_hi, horizon, kind)`` for every case."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import satdrag_jax as sd
+    from satdrag_jax.reentry.predict import days_since_unix, from_days, parse_utc
+
+    objects = json.loads((data / "reentry" / "objects.json").read_text())
+    objects.append({"name": "KOSMOS 482", "file": "../kosmos482_6073.tle", "controlled": False,
+                    "reentry_utc": "2025-05-10T12:00Z",
+                    "reentry_window_utc": ["2025-05-10T00:00Z", "2025-05-11T00:00Z"]})
+    out = []
+    for o in objects:
+        path = data / "reentry" / o["file"]
+        obs = sd.load_observations(path)
+        t = days_since_unix(obs.epoch)
+        window = o.get("reentry_window_utc") or (o["reentry_utc"], o["reentry_utc"])
+        lo, hi = (float(days_since_unix(parse_utc(w))) for w in window)
+        truth = float(days_since_unix(parse_utc(o["reentry_utc"])))
+        for h in HORIZONS:
+            as_of = truth - h
+            before = t[t <= as_of]
+            reach = before.size >= 3 and as_of - before[-1] <= max(3.0, h / 3.0)
+            out.append({"name": o["name"], "path": str(path), "h": h, "as_of": as_of, "lo": lo, "hi": hi,
+                            "controlled": o["controlled"], "reach": bool(reach), "kind": "horizon"})
+        if o["name"] == "KOSMOS 482":
+            as_of = float(days_since_unix(parse_utc(KOSMOS_AS_OF)))
+            out.append({"name": o["name"], "path": str(path), "h": round(truth - as_of, 1),
+                            "as_of": as_of, "lo": lo, "hi": hi, "controlled": False, "reach": True,
+                            "kind": "last set"})
+        if o["name"] == "TIANGONG 1":
+            q4 = (obs.epoch >= np.datetime64("2017-10-01")) & (obs.epoch < np.datetime64("2018-01-01"))
+            sub = sd.Observations(*(np.asarray(c)[q4] if isinstance(c, np.ndarray) else c
+                                    for c in obs))
+            as_of = float(t[q4][-1])
+            out.append({"name": o["name"], "path": sub, "h": round(truth - as_of, 1), "as_of": as_of,
+                            "lo": lo, "hi": hi, "controlled": False, "reach": True, "kind": "2017-Q4 sets"})
+    for c in out:
+        c["as_of_utc"] = str(from_days(c["as_of"]))[:19] + "Z"
+    return out
+
+
+def score(median, q5, q95, c):
+    """Signed error (days) of the median against the truth window, and whether 5-95 % holds it."""
+    if median is None:
+        return None, False
+    err = 0.0 if c["lo"] <= median <= c["hi"] else (median - c["hi"] if median > c["hi"]
+                                                     else median - c["lo"])
+    return err, bool(q5 <= c["hi"] and q95 >= c["lo"])
+
+
+def predict(c, n, spread, seed=0, plot_data=False):
+    import satdrag_jax as sd
+    from satdrag_jax.reentry.predict import days_since_unix, from_days
+
+    r = sd.predict_reentry(c["path"], as_of=from_days(c["as_of"]), n=n, seed=seed,
+                           ln_b_spread=spread, plot_data=plot_data)
+    central = r.fit.get("central_reentry_utc")
+    row = {"status": r.status, "wall_s": r.wall_s, "sets": r.used[2], "window_days": r.fit.get("window_days"),
+               "central": float(days_since_unix(np.datetime64(central.rstrip("Z")))) if central else None}
+    if r.status == "predicted":
+        q = [c["as_of"] + v for v in r.remaining_days]
+        row.update(q5=q[0], q50=q[1], q95=q[2] if np.isfinite(q[2]) else np.inf)
+    return row, r
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=1000, help="ensemble members (default 1000)")
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--quick", action="store_true", help="three objects, 100 members")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("SATDRAG_SPACE_WEATHER", str(args.data / "SW-All.csv"))
+    import satdrag_jax as sd
+    from satdrag_jax.reentry.predict import LN_B_SPREAD
+
+    t_all = time.perf_counter()
+    todo = cases(args.data)
+    if args.quick:
+        keep = {"DELFI-PQ", "CZ-5B R/B (2021, Tianhe launch)", "TIANGONG 2"}
+        todo = [c for c in todo if c["name"] in keep]
+        args.n = 100
+    # pass 1: the central predictions (the ensemble's size does not change them)
+    for c in todo:
+        if c["reach"]:
+            row, _ = predict(c, 20, LN_B_SPREAD)
+            c["central"], c["status"] = row["central"], row["status"]
+            print(f"central  {c['name'][:24]:24s} {c['kind']:>12s} h={c['h']:6}: {row['status']}",
+                  flush=True)
+    lnr = {}
+    for c in todo:
+        if c.get("central") is not None:
+            target = min(max(c["central"], c["lo"]), c["hi"])
+            lnr.setdefault(c["name"], []).append(
+                abs(np.log(max(target - c["as_of"], 1e-3) / max(c["central"] - c["as_of"], 1e-3))))
+    everyone = [v for vs in lnr.values() for v in vs]
+    spread_all = float(np.quantile(everyone, 0.9) / 1.645) if everyone else None
+    # pass 2: each object's ensemble with the spread calibrated on the others
+    rows = []
+    for c in todo:
+        out = {"name": c["name"], "kind": c["kind"], "h": c["h"], "as_of_utc": c["as_of_utc"],
+                   "reach": c["reach"], "remaining": c["hi"] - c["as_of"]}
+        if c["reach"]:
+            others = [v for k, vs in lnr.items() if k != c["name"] for v in vs]
+            spread = float(np.quantile(others, 0.9) / 1.645)
+            fan = c["name"] == "SQX-1 R/B" and c["h"] == 10
+            row, r = predict(c, args.n, spread, plot_data=fan)
+            if fan and r.status == "predicted":
+                from satdrag_jax.plotting.reentry import plot_reentry
+                from satdrag_jax.reentry.predict import from_days
+
+                plot_reentry(r, str(args.out / "reentry_fan.png"), truth_utc=from_days(c["hi"]))
+            err, holds = score(row.get("q50"), row.get("q5"), row.get("q95"), c)
+            remaining = max(c["hi"] - c["as_of"], 1e-3)
+            out.update(row, spread=spread, err_days=err, holds=holds,
+                       rel=abs(err) / remaining if err is not None else np.inf,
+                       half=(row["q95"] - row["q5"]) / 2 / remaining if err is not None else None)
+            print(f"ensemble {c['name'][:24]:24s} {c['kind']:>12s} h={c['h']:6}: {row['status']:>18s} "
+                  + (f"err {err:+7.2f} d ({100 * out['rel']:5.1f} %) holds {holds} "
+                     f"half {100 * out['half']:5.1f} % " if err is not None else "")
+                  + f"({row['wall_s']:.1f} s)", flush=True)
+        rows.append(out)
+    wall = time.perf_counter() - t_all
+    report(rows, spread_all, LN_B_SPREAD, args, wall, sd.__version__)
+
+
+def summary(rows, names, horizons, kinds=("horizon",)):
+    sel = [r for r in rows if r["name"] in names and r["reach"]
+           and (r["kind"] != "horizon" or r["h"] in horizons) and r["kind"] in kinds]
+    rel = [r["rel"] for r in sel]
+    halves = [r["half"] for r in sel if r.get("half") is not None]
+    return {"cases": len(sel), "predicted": sum(r.get("status") == "predicted" for r in sel),
+                "median_rel": float(np.median(rel)) if rel else None,
+                "coverage": float(np.mean([r["holds"] for r in sel])) if sel else None,
+                "mean_half": float(np.mean(halves)) if halves else None}
+
+
+def report(rows, spread_all, spread_default, args, wall, version):
+    free = sorted({r["name"] for r in rows if r["name"] not in ("TIANGONG 2", "KOSMOS 482")})
+    groups = [
+        ("nine free decays, 30/10/3 d", summary(rows, free, SCORED)),
+        ("nine free decays + Kosmos 482 from its last set",
+         summary(rows, free + ["KOSMOS 482"], SCORED, ("horizon", "last set"))),
+        ("nine free decays, 90 d", summary(rows, free, (90,))),
+    ]
+    lines = ["# Re-entry hindcasts", "",
+             f"`python benchmarks/reentry_hindcast.py --n {args.n}`" + (" --quick" if args.quick else ""),
+             f"({machine()}; satdrag_jax {version}; {wall / 60:.1f} min in all).", "",
+             "| group | cases | with a date | median error / remaining life | 5-95 % holds it | mean half-width |",
+             "|---|---|---|---|---|---|"]
+    for label, s in groups:
+        if s["cases"]:
+            lines.append(f"| {label} | {s['cases']} | {s['predicted']} | {100 * s['median_rel']:.1f} % | "
+                         f"{100 * s['coverage']:.0f} % | "
+                         + (f"{100 * s['mean_half']:.0f} % |" if s["mean_half"] is not None else "- |"))
+    lines += ["", (f"Spread of ln B: default `LN_B_SPREAD` = {spread_default}; calibrated on all cases "
+              f"{spread_all:.3f}; each object's ensemble uses the spread of the others (column `spread`)."),
+              "", "| object | case | as of (UTC) | status | sets | window, d | error, d | error / life | holds | half-width | spread | wall, s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        case = f"{r['h']} d" if r["kind"] == "horizon" else f"{r['kind']} ({r['h']} d)"
+        if not r["reach"]:
+            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | data do not reach | | | | | | | | |")
+            continue
+        if r.get("err_days") is None:
+            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | | | inf | no | | | {r['wall_s']:.1f} |")
+            continue
+        lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | "
+                     f"{r['window_days']:.1f} | {r['err_days']:+.2f} | {100 * r['rel']:.1f} % | "
+                     f"{'yes' if r['holds'] else 'no'} | {100 * r['half']:.0f} % | {r['spread']:.3f} | {r['wall_s']:.1f} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    suffix = "-quick" if args.quick else ""
+    (args.out / f"reentry_hindcast{suffix}.md").write_text(text)
+    (args.out / f"reentry_hindcast{suffix}.json").write_text(json.dumps(rows, indent=1, default=float))
+    figure(rows, args.out / f"reentry_hindcast{suffix}.png")
+
+
+def figure(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sel = [r for r in rows if r["reach"] and r.get("err_days") is not None]
+    fig, ax = plt.subplots(figsize=(9, 0.28 * len(sel) + 1.2), constrained_layout=True)
+    for k, r in enumerate(sel):
+        ref, life = r["q50"] - r["err_days"], r["remaining"]  # the truth point nearest the median
+        q5, q95 = (100 * (r[q] - ref) / life for q in ("q5", "q95"))
+        ax.plot([q5, min(q95, 1e3)], [k, k], color="C0" if r["holds"] else "C3", lw=2)
+        ax.plot(100 * r["err_days"] / life, k, "o", color="k", ms=3)
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_yticks(range(len(sel)), [f"{r['name'][:18]} {r['h']} d" for r in sel], fontsize=7)
+    ax.set_xlabel("median and 5-95 % window against the re-entry, % of the remaining life")
+    ax.set_xlim(-100, 100)
+    ax.grid(alpha=0.3, axis="x")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
