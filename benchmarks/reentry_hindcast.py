@@ -123,6 +123,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="three objects, 100 members")
     args = ap.parse_args(argv)
     os.environ.setdefault("SATDRAG_SPACE_WEATHER", str(args.data / "SW-All.csv"))
+    from satdrag_jax.cli import host_devices
+
+    host_devices()  # the batches split over the cores, as in `satdrag reentry`
     import satdrag_jax as sd
     from satdrag_jax.reentry.predict import LN_B_SPREAD
 

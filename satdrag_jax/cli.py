@@ -595,6 +595,7 @@ def _cmd_reentry(args):
     from .reentry import ReentryError, predict_reentry
 
     _check_plot(args.plot)
+    host_devices()  # the fit's batch and the ensemble split over the cores
     _setup_jax()
     tell = (lambda msg: print(f"satdrag reentry: {msg}", file=sys.stderr, flush=True)) \
         if sys.stderr.isatty() else None

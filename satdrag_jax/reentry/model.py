@@ -146,8 +146,26 @@ def batch_function(shared_start_orbit: bool, rtol: float = 1e-7):
     trial steps, the ensemble one of its size.
     """
     axes = (0, None if shared_start_orbit else 0, None, 0, 0, None, None, None)
-    return jax.jit(jax.vmap(decay_function(rtol), in_axes=axes))
+    batch = jax.vmap(decay_function(rtol), in_axes=axes)
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return jax.jit(batch)
+    # Several devices (the command line makes one per core): each runs its share of the
+    # members; the caller pads the members to a multiple of the device count.
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as P
+
+    mesh = Mesh(np.array(devices, dtype=object), ("member",))
+    specs = tuple(P() if a is None else P("member") for a in axes)
+    return jax.jit(jax.shard_map(batch, mesh=mesh, in_specs=specs, out_specs=P("member"),
+                                 check_vma=False))
 
 
-FIT_LANES = 64
-"""Members of the fit's batch: a 64-point scan, or 12 trial steps with their stencils."""
+def device_count() -> int:
+    """Members of a batch must be a multiple of this (the local devices)."""
+    return jax.local_device_count()
+
+
+FIT_LANES = 32
+"""Members of the fit's batch: a 32-point scan of ``ln B``, or 6 trial steps with the
+5-point stencil of each (rounded up to a multiple of the device count)."""

@@ -47,6 +47,7 @@ from .model import (
     FIT_LANES,
     REENTRY_PERIGEE_KM,
     batch_function,
+    device_count,
     geomagnetic_log_factor,
 )
 
@@ -239,14 +240,13 @@ class _Fitter:
     """Least squares of ``(ln B, a0)`` against the sets' mean semi-major axis, on one batch.
 
     Levenberg-Marquardt with central-difference Jacobians: each iteration evaluates, in one
-    call of the fit's batch, twelve trial steps (damping from 1e-6 to 1e5 times the
-    diagonal) together with the stencil of each, so the accepted step comes with its
-    Jacobian. Differences of ``STEP`` are far above the adaptive solver's noise (``rtol`` 1e-7
+    call of the fit's batch, six trial steps (damping from 1e-6 to 1e5 times the diagonal)
+    together with the stencil of each, so the accepted step comes with its Jacobian. Differences of ``STEP`` are far above the adaptive solver's noise (``rtol`` 1e-7
     of ``a``: under a metre) and far below the curvature's scale.
     """
 
     STEP = np.array([0.02, 0.05])  # ln B, a0 (km)
-    DAMPING = np.logspace(-6, 5, 12)
+    DAMPING = np.logspace(-6, 5, 6)
 
     def __init__(self, t, a, e0, start, weather, lnf):
         n = t.size
@@ -259,7 +259,9 @@ class _Fitter:
         self.a_obs = np.full(FIT_SAMPLES, a[-1])
         self.a_obs[:n] = a
         self.w = (np.arange(FIT_SAMPLES) < n).astype(np.float64)
-        lanes = (FIT_LANES, weather.f81.size)
+        d = device_count()
+        self.lanes = -(-FIT_LANES // d) * d  # a multiple of the device count
+        lanes = (self.lanes, weather.f81.size)
         self.args = (e0, jnp.broadcast_to(jnp.asarray(weather.f81), lanes),
                      jnp.broadcast_to(jnp.asarray(lnf), lanes), start, jnp.asarray(ts))
         self.fn = batch_function(False)
@@ -269,7 +271,7 @@ class _Fitter:
         """``a`` at the sets, end time and re-entry flag of up to FIT_LANES parameter pairs."""
         xs = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
         k = xs.shape[0]
-        full = np.concatenate([xs, np.repeat(xs[:1], FIT_LANES - k, axis=0)])
+        full = np.concatenate([xs, np.repeat(xs[:1], self.lanes - k, axis=0)])
         stop = self.t_span + 0.01 if stop_days is None else stop_days
         a, e, t_end, hit = self.fn(jnp.asarray(full[:, 0]), jnp.asarray(full[:, 1]), *self.args,
                                    stop)
@@ -281,14 +283,14 @@ class _Fitter:
         return (np.where(np.isnan(a), R_E_KM + REENTRY_PERIGEE_KM, a) - self.a_obs) * self.w
 
     def scan(self, a0):
-        """The ``ln B`` of [`LN_B_RANGE`][satdrag_jax.reentry.predict.LN_B_RANGE]'s 64-point grid that fits best, ``a0`` fixed."""
+        """The ``ln B`` of best of a [`FIT_LANES`][satdrag_jax.reentry.model.FIT_LANES]-point grid over [`LN_B_RANGE`][satdrag_jax.reentry.predict.LN_B_RANGE], ``a0`` fixed."""
         grid = np.linspace(*LN_B_RANGE, FIT_LANES)
         a, _, _ = self.run(np.stack([grid, np.full(FIT_LANES, a0)], axis=1))
         sse = np.sum(self.residuals(a) ** 2, axis=1)
         return np.array([grid[int(np.nanargmin(sse))], a0])
 
     def stencils(self, xs):
-        """Residuals and central-difference Jacobians at each of ``xs`` (at most 12)."""
+        """Residuals and central-difference Jacobians at each of ``xs`` (at most 6)."""
         pts = [np.array(x) + d for x in xs
                for d in ([0, 0], [self.STEP[0], 0], [-self.STEP[0], 0], [0, self.STEP[1]],
                          [0, -self.STEP[1]])]
@@ -486,9 +488,13 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
     lnf_paths = geomagnetic_log_factor(f_paths, ap_paths)
     sd = float(np.hypot(ln_b_spread, sd_fit))
     ln_b = x[0] + sd * rng.standard_normal(int(n))
-    _, _, ends, hit = batch_function(True, ENSEMBLE_RTOL)(jnp.asarray(ln_b), a1, e1, jnp.asarray(f_paths),
-                                           jnp.asarray(lnf_paths), t1 - day0, jnp.zeros(2),
-                                           horizon - (t1 - t_as_of))
+    pad = -int(n) % device_count()  # the members split evenly over the devices
+    _, _, ends, hit = batch_function(True, ENSEMBLE_RTOL)(
+        jnp.asarray(np.pad(ln_b, (0, pad), mode="edge")), a1, e1,
+        jnp.asarray(np.pad(f_paths, ((0, pad), (0, 0)), mode="edge")),
+        jnp.asarray(np.pad(lnf_paths, ((0, pad), (0, 0)), mode="edge")), t1 - day0, jnp.zeros(2),
+        horizon - (t1 - t_as_of))
+    ends, hit = np.asarray(ends)[:int(n)], np.asarray(hit)[:int(n)]
     ends = np.where(np.asarray(hit), t1 + np.asarray(ends), np.inf)
     members = np.maximum(ends, t_as_of) - t_as_of
     out.members = members
@@ -517,7 +523,7 @@ def _pad(n_days: int) -> int:
 
 def _plot_data(obs, keep, final, free, t_as_of, ln_b, a1, e1, f_paths, lnf_paths, t1, day0,
                members, horizon):
-    m = min(ln_b.size, 200)
+    m = min(ln_b.size, 200) // device_count() * device_count()
     end = t_as_of + float(np.nanquantile(np.where(np.isfinite(members), members, np.nan), 0.99)
                           if np.isfinite(members).any() else horizon)
     grid = np.linspace(0.0, max(end - t1, 0.1) * 1.02, 160)
