@@ -49,6 +49,7 @@ from .results import (
     interpolate_history,
 )
 from .scenario import (
+    ALTERNATIVE_KEYS,
     EPS_FACTORS,
     SCHEMA,
     SIZE_KEYS,
@@ -274,6 +275,10 @@ def restructure(scenario: Scenario, keys: Sequence[str]) -> Scenario:
             raise ScenarioError(f"{key}: unknown key; allowed: {known}")
         if SCHEMA[section][name].kind is not float:
             raise ScenarioError(f"{key}: not a number; only numeric keys can vary")
+        if key in ALTERNATIVE_KEYS:
+            # It is stored as its paper-terms key when the scenario is built: vary that one.
+            raise ScenarioError(f"{key}: read only when the scenario is built; vary "
+                                f"{ALTERNATIVE_KEYS[key]} instead")
     v = scenario.values
     for key in keys:
         if key in SIZE_KEYS and key not in v:

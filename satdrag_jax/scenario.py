@@ -46,6 +46,13 @@ SIZE_KEYS = ("orbit.p0_km", "orbit.rp0_km", "orbit.hp0_km")
 """The initial orbit's size: exactly one of these is given."""
 EPS_FACTORS = ("vehicle.rho1_kg_m3", "vehicle.area_m2", "vehicle.mass_kg")
 """The factors of ``vehicle.eps``: either ``eps`` or all three are given."""
+ALTERNATIVE_KEYS = {"orbit.ha0_km": "orbit.e0", "vehicle.cd": "vehicle.cx",
+                    "orbit.epoch": "atmosphere.date"}
+"""Keys in the terms users have, each another way to give a paper-terms key (its value here):
+the apogee height gives ``orbit.e0``, the drag coefficient ``vehicle.cx``, the epoch
+``atmosphere.date`` (and ``atmosphere.date_offset_days``). They are read when the scenario is
+built and stored as that key, so every model, study and output sees the paper's terms; a
+scenario gives one or the other, never both."""
 STOP_KEYS = ("stop.e", "stop.perigee_altitude_km", "stop.days")
 """The stop conditions; a run ends at the first one met."""
 MSIS_ACTIVITY_KEYS = ("atmosphere.f107", "atmosphere.f107a", "atmosphere.ap")
@@ -97,6 +104,16 @@ def _iso_date(v):
     return None
 
 
+def _iso_datetime(v):
+    import datetime
+
+    try:
+        datetime.datetime.fromisoformat(v)
+    except (TypeError, ValueError):
+        return "must be an ISO 8601 date-time, e.g. 2020-06-01T12:00:00Z (UTC)"
+    return None
+
+
 def _even_at_least(n, most=None):
     def check(v):
         if v >= n and v % 2 == 0 and (most is None or v <= most):
@@ -119,10 +136,17 @@ _ANY = None
 SCHEMA: dict[str, dict[str, _Field]] = {
     "orbit": {
         "e0": _Field(float, required=True, check=_range(0.0, 1.0, hi_open=True),
-                     doc="initial eccentricity"),
+                     doc="initial eccentricity (or give orbit.ha0_km)"),
         "p0_km": _Field(float, check=_POS, doc="initial focal parameter p*r1, km"),
         "rp0_km": _Field(float, check=_POS, doc="initial perigee radius (geocentric), km"),
         "hp0_km": _Field(float, check=_range(0.0, None), doc="initial perigee altitude above R_E, km"),
+        "ha0_km": _Field(float, check=_range(0.0, None),
+                         doc="initial apogee altitude above R_E, km: with orbit.hp0_km or "
+                         "orbit.rp0_km it gives orbit.e0 = (ra - rp)/(ra + rp), instead of e0"),
+        "epoch": _Field(str, check=_iso_datetime,
+                        doc="start time, ISO 8601 date-time (a TOML date-time too; without an "
+                        "offset it is UTC): gives atmosphere.date, its day, and with activity "
+                        "'history' atmosphere.date_offset_days, its time of day"),
         "sigma0_deg": _Field(float, 0.0, check=_ANGLE,
                              doc="line of apsides (argument of perigee) at start, deg"),
         "theta0_deg": _Field(float, 0.0, check=_ANGLE, doc="true anomaly at start, deg"),
@@ -186,6 +210,8 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "area_m2": _Field(float, check=_NONNEG, doc="reference area S, m^2"),
         "mass_kg": _Field(float, check=_POS, doc="mass, kg"),
         "cx": _Field(float, 1.0, check=_NONNEG, doc="drag coefficient"),
+        "cd": _Field(float, check=_NONNEG,
+                     doc="drag coefficient Cd, the same as vehicle.cx (give one of them)"),
         "cy": _Field(float, 0.0, doc="lift coefficient (positive: outward radial component)"),
         "cn": _Field(float, 0.0, doc="lateral force coefficient, eq. (3.1)"),
         "control": _Field(str, "none", check=_choice(CONTROLS), doc="lift control law"),
@@ -417,6 +443,8 @@ def key_unit(key: str) -> str:
     name = key.rpartition(".")[2]
     if name == "days":
         return "days"
+    if key == "orbit.epoch":
+        return "ISO 8601 UTC"
     for suffix, unit in _UNITS:
         if name.endswith(suffix):
             return unit
@@ -504,12 +532,16 @@ def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, A
             raise ScenarioError(unknown_key_message(key))
         given.add(section)
         # Setting one member of an exclusive group replaces the others.
-        for group in (SIZE_KEYS, EPS_FACTORS + ("vehicle.eps",), ATTITUDE_STRENGTH_KEYS):
+        for group in (SIZE_KEYS, EPS_FACTORS + ("vehicle.eps",), ATTITUDE_STRENGTH_KEYS,
+                      ("orbit.e0", "orbit.ha0_km"), ("vehicle.cx", "vehicle.cd")):
             if key in group:
                 for other in group:
                     if other != key and not (key in EPS_FACTORS and other in EPS_FACTORS):
                         flat.pop(other, None)
+        for other in _REPLACES.get(key, ()):
+            flat.pop(other, None)
         flat[key] = v
+    _resolve_alternatives(flat)
 
     values: dict[str, Any] = {}
     for section, fields in SCHEMA.items():
@@ -521,6 +553,10 @@ def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, A
                 v = _coerce(key, flat[key], field)
             elif field.default is not None:
                 v = field.default
+            elif key == "orbit.e0":
+                raise ScenarioError("orbit.e0: missing; give orbit.e0 (initial eccentricity) "
+                                    "or orbit.ha0_km (apogee altitude) with orbit.hp0_km or "
+                                    "orbit.rp0_km")
             elif field.required:
                 raise ScenarioError(f"{key}: missing; {field.doc} is required")
             else:
@@ -540,6 +576,87 @@ def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, A
         raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string of printable "
                             "characters")
     return Scenario(name=name, values=MappingProxyType(values))
+
+
+# Overrides beyond the exclusive groups: the epoch gives the date and its time of day, so
+# setting it replaces both, and setting the date replaces the epoch.
+_REPLACES = {"orbit.epoch": ("atmosphere.date", "atmosphere.date_offset_days"),
+             "atmosphere.date": ("orbit.epoch",)}
+
+
+def _checked(key: str, value: Any):
+    """A value coerced to its field's type and checked, under its own key's name."""
+    field = _field(key)
+    v = _coerce(key, value, field)
+    why = field.check(v) if field.check is not None else None
+    if why:
+        raise ScenarioError(f"{key} = {_fmt(v)}: {why}")
+    return v
+
+
+def _both(a: str, b: str, what: str) -> ScenarioError:
+    return ScenarioError(f"{a} and {b}: both given; give one of them ({what})")
+
+
+def _epoch_utc(value: Any):
+    """``orbit.epoch`` as an aware UTC datetime: an ISO 8601 string, a TOML date-time (local
+    ones are taken as UTC) or a TOML date (00:00 UTC)."""
+    import datetime
+
+    if isinstance(value, datetime.datetime):
+        t = value
+    elif isinstance(value, datetime.date):
+        t = datetime.datetime(value.year, value.month, value.day)
+    elif isinstance(value, str):
+        why = _iso_datetime(value)
+        if why:
+            raise ScenarioError(f"orbit.epoch = {value!r}: {why}")
+        t = datetime.datetime.fromisoformat(value)
+    else:
+        raise ScenarioError(f"orbit.epoch = {_fmt(value)}: must be an ISO 8601 date-time "
+                            "string or a TOML date-time")
+    if t.tzinfo is None:
+        return t.replace(tzinfo=datetime.UTC)
+    return t.astimezone(datetime.UTC)
+
+
+def _resolve_alternatives(flat: dict[str, Any]) -> None:
+    """Replace the keys in the users' terms (``ALTERNATIVE_KEYS``) by the paper-terms keys they
+    give, in place, so that the rest of the validation and every model sees only the latter."""
+    if "orbit.ha0_km" in flat:
+        if "orbit.e0" in flat:
+            raise _both("orbit.e0", "orbit.ha0_km", "the apogee altitude gives e0")
+        ha0 = _checked("orbit.ha0_km", flat.pop("orbit.ha0_km"))
+        if "orbit.hp0_km" in flat:
+            perigee = "orbit.hp0_km"
+            rp = R_E_KM + _checked(perigee, flat[perigee])
+        elif "orbit.rp0_km" in flat:
+            perigee = "orbit.rp0_km"
+            rp = _checked(perigee, flat[perigee])
+        else:
+            # p0 = rp (1 + e0) depends on e0 itself: the perigee must be given on its own.
+            raise ScenarioError(f"orbit.ha0_km = {ha0!r}: needs orbit.hp0_km or orbit.rp0_km "
+                                "(the perigee), not orbit.p0_km")
+        ra = R_E_KM + ha0
+        if ra < rp:
+            where = "" if perigee == "orbit.hp0_km" else f", altitude {rp - R_E_KM!r} km"
+            raise ScenarioError(f"orbit.ha0_km = {ha0!r}: the apogee must not be below the "
+                                f"perigee ({perigee} = {flat[perigee]!r}{where})")
+        flat["orbit.e0"] = (ra - rp) / (ra + rp)
+    if "vehicle.cd" in flat:
+        if "vehicle.cx" in flat:
+            raise _both("vehicle.cx", "vehicle.cd", "both are the drag coefficient")
+        flat["vehicle.cx"] = _checked("vehicle.cd", flat.pop("vehicle.cd"))
+    if "orbit.epoch" in flat:
+        for key in ("atmosphere.date", "atmosphere.date_offset_days"):
+            if key in flat:
+                raise _both("orbit.epoch", key, "the epoch gives the date and time of day")
+        t = _epoch_utc(flat.pop("orbit.epoch"))
+        flat["atmosphere.date"] = t.date().isoformat()
+        # The time of day matters only to a flux history; a constant activity is the day's.
+        if flat.get("atmosphere.activity") == "history":
+            midnight = t.replace(hour=0, minute=0, second=0, microsecond=0)
+            flat["atmosphere.date_offset_days"] = (t - midnight).total_seconds() / 86400.0
 
 
 def _check_groups(values: dict[str, Any]) -> None:

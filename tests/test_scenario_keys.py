@@ -1,0 +1,277 @@
+"""Scenario keys in the terms users have: apogee height, drag coefficient, epoch.
+
+Each gives the same scenario, and so the same run, as its paper-terms equivalent, and a
+scenario gives one or the other: both together are refused with a one-line message.
+"""
+
+import datetime
+import math
+
+import pytest
+
+import satdrag_jax as sd
+from satdrag_jax.constants import R_E_KM
+from satdrag_jax.runner import restructure
+from satdrag_jax.scenario import build_scenario, key_lines, key_unit
+
+HP0, HA0 = 250.0, 1800.0
+
+
+def _e0(hp0, ha0):
+    rp, ra = R_E_KM + hp0, R_E_KM + ha0
+    return (ra - rp) / (ra + rp)
+
+
+def _paper1(**overrides):
+    """paper-1 with its orbit given by the perigee altitude (and e0 unless overridden)."""
+    return sd.load_scenario("paper-1", **{"orbit.hp0_km": HP0, "stop.e": 0.05, **overrides})
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "mine.toml"
+    path.write_text(text)
+    return path
+
+
+def test_apogee_height_gives_e0():
+    by_hand = _paper1(**{"orbit.e0": _e0(HP0, HA0)})
+    by_apogee = _paper1(**{"orbit.ha0_km": HA0})
+    assert "orbit.ha0_km" not in by_apogee.values
+    assert by_apogee["orbit.e0"] == pytest.approx(by_hand["orbit.e0"], rel=1e-15)
+    a = sd.run(by_hand, model="averaged")
+    b = sd.run(by_apogee, model="averaged")
+    assert int(b.status) == int(a.status) == 0  # stopped at stop.e
+    assert math.isclose(b.t_hours, a.t_hours, rel_tol=1e-12)
+    assert a.t_hours > 0.0
+
+
+def test_apogee_height_with_the_perigee_radius():
+    rp0 = R_E_KM + HP0
+    sc = sd.load_scenario("paper-1", **{"orbit.rp0_km": rp0, "orbit.ha0_km": HA0,
+                                        "stop.e": 0.05})
+    assert sc["orbit.e0"] == pytest.approx(_e0(HP0, HA0), rel=1e-14)
+
+
+def test_a_circular_orbit_from_equal_heights():
+    sc = build_scenario("x", {"orbit": {"hp0_km": HP0, "ha0_km": HP0},
+                                 "vehicle": {"eps": 1e-3}, "stop": {"days": 1.0}}, {})
+    assert sc["orbit.e0"] == 0.0
+
+
+def test_apogee_and_eccentricity_together_are_refused(tmp_path):
+    path = _write(tmp_path, f"""
+[orbit]
+e0 = 0.1
+hp0_km = {HP0}
+ha0_km = {HA0}
+[vehicle]
+eps = 1e-3
+[stop]
+days = 1.0
+""")
+    with pytest.raises(sd.ScenarioError) as err:
+        sd.load_scenario(path)
+    msg = str(err.value)
+    assert "\n" not in msg and "orbit.e0" in msg and "orbit.ha0_km" in msg
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ({"orbit.hp0_km": 500.0, "orbit.ha0_km": 400.0}, ["orbit.ha0_km = 400.0", "below the perigee",
+                                                      "orbit.hp0_km = 500.0"]),
+    ({"orbit.rp0_km": R_E_KM + 500.0, "orbit.ha0_km": 400.0}, ["orbit.ha0_km", "orbit.rp0_km"]),
+    ({"orbit.ha0_km": 400.0}, ["orbit.ha0_km", "orbit.hp0_km or orbit.rp0_km", "orbit.p0_km"]),
+    ({"orbit.hp0_km": 200.0, "orbit.ha0_km": -1.0}, ["orbit.ha0_km = -1.0", "[0.0, inf)"]),
+    ({"orbit.hp0_km": 200.0, "orbit.ha0_km": "high"}, ["orbit.ha0_km", "'high'", "number"]),
+])
+def test_bad_apogee_heights(overrides, words):
+    with pytest.raises(sd.ScenarioError) as err:
+        sd.load_scenario("paper-1", **overrides)
+    msg = str(err.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+
+
+def test_overrides_switch_between_e0_and_the_apogee(tmp_path):
+    path = _write(tmp_path, f"""
+[orbit]
+hp0_km = {HP0}
+ha0_km = {HA0}
+[vehicle]
+eps = 1e-3
+[stop]
+days = 1.0
+""")
+    assert sd.load_scenario(path, **{"orbit.e0": 0.05})["orbit.e0"] == 0.05
+    # A new perigee with the file's apogee: e0 follows both.
+    moved = sd.load_scenario(path, **{"orbit.hp0_km": 300.0})
+    assert moved["orbit.e0"] == pytest.approx(_e0(300.0, HA0), rel=1e-14)
+    sc = sd.load_scenario(path)
+    assert sc.replace(**{"orbit.ha0_km": 900.0})["orbit.e0"] == pytest.approx(
+        _e0(HP0, 900.0), rel=1e-14)
+    # Round trip: the scenario is written in the paper's terms and reads back unchanged.
+    assert sd.load_scenario(_write(tmp_path, sc.to_toml())).values == sc.values
+
+
+def test_missing_eccentricity_names_the_apogee_alternative():
+    with pytest.raises(sd.ScenarioError) as err:
+        build_scenario("x", {"orbit": {"hp0_km": 200.0}, "vehicle": {"eps": 1e-3},
+                                "stop": {"days": 1.0}}, {})
+    assert "orbit.ha0_km" in str(err.value) and "orbit.e0" in str(err.value)
+
+
+def test_drag_coefficient_cd_is_cx():
+    by_cx = _paper1(**{"orbit.e0": 0.2, "vehicle.cx": 2.2})
+    by_cd = _paper1(**{"orbit.e0": 0.2, "vehicle.cd": 2.2})
+    assert by_cd.values == by_cx.values
+    a, b = sd.run(by_cx, model="averaged"), sd.run(by_cd, model="averaged")
+    assert math.isclose(b.t_hours, a.t_hours, rel_tol=1e-12)
+    # Against the default cx = 1 the lifetime is shorter by about the factor 2.2.
+    ref = sd.run(_paper1(**{"orbit.e0": 0.2}), model="averaged")
+    assert 1.5 < ref.t_hours / a.t_hours < 3.0
+
+
+def test_cd_area_and_mass_give_the_run_of_eps(tmp_path):
+    rho1, area, mass = 2.0e-10, 4.0, 800.0
+    path = _write(tmp_path, f"""
+[orbit]
+hp0_km = {HP0}
+ha0_km = {HA0}
+[atmosphere]
+r1_km = {R_E_KM + HP0}
+H_km = 40.0
+[vehicle]
+cd = 2.2
+rho1_kg_m3 = {rho1}
+area_m2 = {area}
+mass_kg = {mass}
+[stop]
+perigee_altitude_km = 150.0
+""")
+    mine = sd.load_scenario(path)
+    eps = rho1 * (R_E_KM + HP0) * 1e3 * area / (2.0 * mass)  # eq. (1.4)
+    paper = build_scenario("paper", {
+        "orbit": {"hp0_km": HP0, "e0": _e0(HP0, HA0)},
+        "atmosphere": {"r1_km": R_E_KM + HP0, "H_km": 40.0},
+        "vehicle": {"cx": 2.2, "eps": eps},
+        "stop": {"perigee_altitude_km": 150.0}}, {})
+    a, b = sd.run(paper, model="averaged"), sd.run(mine, model="averaged")
+    assert a.t_hours > 0.0 and int(b.status) == int(a.status)
+    assert math.isclose(b.t_hours, a.t_hours, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("vehicle, words", [
+    ({"cx": 2.0, "cd": 2.2}, ["vehicle.cx", "vehicle.cd", "drag coefficient"]),
+    ({"eps": 1e-3, "area_m2": 4.0, "mass_kg": 800.0}, ["vehicle.eps", "vehicle.area_m2"]),
+    ({"cd": -2.2, "eps": 1e-3}, ["vehicle.cd = -2.2", "[0.0, inf)"]),
+])
+def test_bad_vehicles(vehicle, words):
+    with pytest.raises(sd.ScenarioError) as err:
+        build_scenario("x", {"orbit": {"hp0_km": 200.0, "e0": 0.1}, "vehicle": vehicle,
+                                "stop": {"days": 1.0}}, {})
+    msg = str(err.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+
+
+def _history(epoch_line):
+    return f"""
+[orbit]
+hp0_km = {HP0}
+ha0_km = {HA0}
+{epoch_line}
+[atmosphere]
+model = "msis"
+activity = "history"
+[vehicle]
+eps = 1e-4
+[stop]
+days = 5.0
+"""
+
+
+@pytest.mark.parametrize("epoch_line", [
+    "epoch = 2020-06-01T12:00:00Z",  # a TOML date-time
+    "epoch = 2020-06-01T14:00:00+02:00",
+    'epoch = "2020-06-01T12:00:00Z"',
+    'epoch = "2020-06-01T12:00:00"',  # no offset: UTC
+    "epoch = 2020-06-01T12:00:00",  # a TOML local date-time: UTC
+])
+def test_epoch_gives_the_date_and_time_of_day(tmp_path, epoch_line):
+    sc = sd.load_scenario(_write(tmp_path, _history(epoch_line)))
+    assert "orbit.epoch" not in sc.values
+    assert sc["atmosphere.date"] == "2020-06-01"
+    assert sc["atmosphere.date_offset_days"] == 0.5
+    paper = sd.load_scenario(_write(tmp_path, _history("").replace(
+        'activity = "history"', 'activity = "history"\ndate = "2020-06-01"\n'
+        "date_offset_days = 0.5")))
+    assert sc.values == paper.values
+
+
+def test_epoch_without_history_gives_the_day(tmp_path):
+    text = _history("epoch = 2020-06-01T18:30:00Z").replace('activity = "history"\n', "")
+    sc = sd.load_scenario(_write(tmp_path, text))
+    assert sc["atmosphere.date"] == "2020-06-01"
+    assert "atmosphere.date_offset_days" not in sc.values
+    # Across midnight UTC: the day is the UTC one.
+    late = sd.load_scenario(_write(tmp_path, text.replace(
+        "2020-06-01T18:30:00Z", "2020-06-01T23:30:00-03:00")))
+    assert late["atmosphere.date"] == "2020-06-02"
+
+
+def test_epoch_runs_as_the_date_and_offset(tmp_path):
+    sc = sd.load_scenario(_write(tmp_path, _history("epoch = 2020-06-01T06:00:00Z")))
+    paper = sc.replace(**{"atmosphere.date_offset_days": 0.25})
+    assert sc.values == paper.values
+    assert sd.run(sc, model="averaged").t_hours == sd.run(paper, model="averaged").t_hours
+
+
+@pytest.mark.parametrize("extra, words", [
+    ('date = "2020-06-01"', ["orbit.epoch", "atmosphere.date", "both given"]),
+    ("date_offset_days = 0.5", ["orbit.epoch", "atmosphere.date_offset_days"]),
+])
+def test_epoch_and_date_together_are_refused(tmp_path, extra, words):
+    text = _history("epoch = 2020-06-01T12:00:00Z").replace(
+        'activity = "history"', 'activity = "history"\n' + extra)
+    with pytest.raises(sd.ScenarioError) as err:
+        sd.load_scenario(_write(tmp_path, text))
+    msg = str(err.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+
+
+@pytest.mark.parametrize("epoch, words", [
+    ('"June 1st"', ["orbit.epoch = 'June 1st'", "ISO 8601"]),
+    ("12", ["orbit.epoch = 12", "ISO 8601"]),
+])
+def test_bad_epochs(tmp_path, epoch, words):
+    with pytest.raises(sd.ScenarioError) as err:
+        sd.load_scenario(_write(tmp_path, _history(f"epoch = {epoch}")))
+    msg = str(err.value)
+    assert "\n" not in msg and "datetime.datetime" not in msg
+    for w in words:
+        assert w in msg
+
+
+def test_override_of_the_epoch_replaces_the_date():
+    sc = sd.load_scenario("kosmos482-msis")
+    moved = sc.replace(**{"orbit.epoch": datetime.datetime(2001, 3, 4, 6, 0)})
+    assert moved["atmosphere.date"] == "2001-03-04"
+    assert moved["atmosphere.date_offset_days"] == 0.25
+
+
+def test_the_new_keys_are_in_the_schema_with_units():
+    assert key_unit("orbit.ha0_km") == "km"
+    assert key_unit("orbit.epoch") == "ISO 8601 UTC"
+    lines = "\n".join(key_lines())
+    for key in ("orbit.ha0_km", "orbit.epoch", "vehicle.cd", "vehicle.area_m2", "vehicle.mass_kg"):
+        assert key in lines
+
+
+@pytest.mark.parametrize("key", ["orbit.ha0_km", "vehicle.cd"])
+def test_alternative_keys_cannot_be_varied(key):
+    with pytest.raises(sd.ScenarioError) as err:
+        restructure(_paper1(**{"orbit.e0": 0.2}), (key,))
+    assert "instead" in str(err.value)
