@@ -287,6 +287,16 @@ def _coerce(key: str, value: Any, field: _Field):
     """Convert a TOML or command-line value to the field's type, or raise ScenarioError."""
     kind = field.kind
     if kind is str:
+        import datetime
+
+        if isinstance(value, datetime.date) and field.check is _iso_date:
+            if isinstance(value, datetime.datetime):
+                # A time of day has no place in a day key; the epoch is the key that takes one.
+                raise ScenarioError(f"{key} = {value.isoformat()}: must be a date YYYY-MM-DD "
+                                    "(a date-time goes in orbit.epoch)")
+            return value.isoformat()  # a TOML date
+        if isinstance(value, (datetime.date, datetime.time)):
+            raise ScenarioError(f"{key} = {value.isoformat()}: must be a string")
         if not isinstance(value, str):
             raise ScenarioError(f"{key} = {_fmt(value)}: must be a string")
         return value

@@ -275,3 +275,14 @@ def test_alternative_keys_cannot_be_varied(key):
     with pytest.raises(sd.ScenarioError) as err:
         restructure(_paper1(**{"orbit.e0": 0.2}), (key,))
     assert "instead" in str(err.value)
+
+
+def test_a_toml_date_is_a_date(tmp_path):
+    text = _history("").replace('activity = "history"', 'activity = "history"\ndate = 2020-06-01')
+    assert sd.load_scenario(_write(tmp_path, text))["atmosphere.date"] == "2020-06-01"
+    with pytest.raises(sd.ScenarioError) as err:
+        sd.load_scenario(_write(tmp_path, text.replace("date = 2020-06-01",
+                                                       "date = 2020-06-01T12:00:00Z")))
+    msg = str(err.value)
+    assert "datetime.datetime" not in msg and "orbit.epoch" in msg
+    assert "atmosphere.date = 2020-06-01T12:00:00+00:00" in msg
