@@ -587,6 +587,25 @@ def ap_log_factor_history(date: str, ap: float, space_weather=None):
     return _ap_log_factor_history(date, float(ap), load_space_weather(space_weather))
 
 
+def bilinear_ln_flux_ap(ln_flux, aps, values, f107a, ap):
+    """``values`` on the grid ``ln_flux`` x ``aps`` (uniform in ``ln F10.7a``), read at
+    ``(f107a, ap)``: linear in ``ln F10.7a`` and in Ap, clamped to the grid (NumPy, any shape).
+
+    The grid of [`msis_ap_response`][satdrag_jax.atmosphere.msis.msis_ap_response]: the density's response to Ap is smooth in both.
+    """
+    import numpy as np
+
+    f107a, ap = np.asarray(f107a, dtype=np.float64), np.asarray(ap, dtype=np.float64)
+    s = np.clip((np.log(f107a) - ln_flux[0]) / (ln_flux[1] - ln_flux[0]), 0.0, ln_flux.size - 1.0)
+    i = np.minimum(s.astype(int), ln_flux.size - 2)
+    t = s - i
+    j = np.clip(np.searchsorted(aps, ap, side="right") - 1, 0, aps.size - 2)
+    v = np.clip((ap - aps[j]) / (aps[j + 1] - aps[j]), 0.0, 1.0)
+    lo = values[i, j] * (1.0 - v) + values[i, j + 1] * v
+    hi = values[i + 1, j] * (1.0 - v) + values[i + 1, j + 1] * v
+    return lo * (1.0 - t) + hi * t
+
+
 @functools.lru_cache(maxsize=8)
 def _ap_log_factor_history(date: str, ap: float, sw):
     import datetime
@@ -607,14 +626,7 @@ def _ap_log_factor_history(date: str, ap: float, sw):
     u = np.log(np.asarray(fluxes))
 
     def ln_density(fa, a):
-        s_ = np.clip((np.log(fa) - u[0]) / (u[1] - u[0]), 0.0, u.size - 1.0)
-        i = np.minimum(s_.astype(int), u.size - 2)
-        t = s_ - i
-        j = np.clip(np.searchsorted(aps, a, side="right") - 1, 0, aps.size - 2)
-        v = np.clip((a - aps[j]) / (aps[j + 1] - aps[j]), 0.0, 1.0)
-        lo = ln_rho[i, j] * (1.0 - v) + ln_rho[i, j + 1] * v
-        hi = ln_rho[i + 1, j] * (1.0 - v) + ln_rho[i + 1, j + 1] * v
-        return lo * (1.0 - t) + hi * t
+        return bilinear_ln_flux_ap(u, aps, np.asarray(ln_rho), fa, a)
 
     q = np.ones(f.size)
     q[ok] = np.exp(ln_density(f[ok], daily[ok]) - ln_density(f[ok], np.full(int(ok.sum()), float(ap))))

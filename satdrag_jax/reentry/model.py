@@ -19,6 +19,7 @@ import numpy as np
 from ..atmosphere.msis import (
     MSIS_AP_GRID,
     ActivityLogSpline,
+    bilinear_ln_flux_ap,
     msis_activity_table,
     msis_ap_response,
     msis_flux_nodes,
@@ -69,15 +70,7 @@ def geomagnetic_log_factor(f81, ap81):
     Bilinear in ``ln F10.7a`` and Ap on [`ap_response`][satdrag_jax.reentry.model.ap_response]'s grid; any shape.
     """
     u, aps, g = ap_response()
-    f81, ap81 = np.asarray(f81, dtype=np.float64), np.asarray(ap81, dtype=np.float64)
-    s = np.clip((np.log(f81) - u[0]) / (u[1] - u[0]), 0.0, u.size - 1.0)
-    i = np.minimum(s.astype(int), u.size - 2)
-    t = s - i
-    j = np.clip(np.searchsorted(aps, ap81, side="right") - 1, 0, aps.size - 2)
-    v = np.clip((ap81 - aps[j]) / (aps[j + 1] - aps[j]), 0.0, 1.0)
-    lo = g[i, j] * (1.0 - v) + g[i, j + 1] * v
-    hi = g[i + 1, j] * (1.0 - v) + g[i + 1, j + 1] * v
-    return lo * (1.0 - t) + hi * t
+    return bilinear_ln_flux_ap(u, aps, g, f81, ap81)
 
 
 @functools.lru_cache(maxsize=4)
