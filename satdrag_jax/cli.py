@@ -428,14 +428,18 @@ def _study_report(kind, sc, args, df, wall):
         return
     print(f"{sc.name}: {kind} of {rep['n']} members, model {args.model}: {rep['n_ok']} ok "
           f"({', '.join(f'{k} {v}' for k, v in rep['status_counts'].items())})")
-    for col, unit in (("t_hours", "h"), ("drp_km", "km")):
+    # the duration in hours (the column) and in days (the plot's unit), every figure with its unit
+    for col, label, unit, scale in (("t_hours", "duration", "h", 1.0),
+                                    ("t_hours", "", "days", 1.0 / 24.0),
+                                    ("drp_km", "perigee change", "km", 1.0)):
         s = rep[col]
         if s["mean"] is not None:
-            print(f"  {col:8s} mean {s['mean']:.6g} {unit}, std {s['std']:.3g}, p5 {s['p5']:.6g}, "
-                  f"p50 {s['p50']:.6g}, p95 {s['p95']:.6g}")
-    print(f"  wall     {wall:.2f} s ({rep['members_per_s']:.1f} members/s)")
+            v = {k: s[k] * scale for k in ("mean", "std", "p5", "p50", "p95")}
+            print(f"  {label:15s} mean {v['mean']:.6g} {unit}, std {v['std']:.3g} {unit}, "
+                  f"p5 {v['p5']:.6g} {unit}, p50 {v['p50']:.6g} {unit}, p95 {v['p95']:.6g} {unit}")
+    print(f"  {'wall':15s} {wall:.2f} s ({rep['members_per_s']:.1f} members/s)")
     if args.out:
-        print(f"  out      {args.out}")
+        print(f"  {'out':15s} {args.out}")
 
 
 def _run_study(kind, args):

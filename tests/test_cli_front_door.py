@@ -217,3 +217,18 @@ def test_compare_says_its_duration_difference_is_relative(monkeypatch, capsys):
     assert main(["compare", "paper-1"]) == 0
     out = capsys.readouterr().out
     assert "rel dt vs exact" in out and "nan" not in out
+
+
+def test_monte_carlo_summary_gives_every_figure_its_unit_and_days(capsys):
+    import re
+
+    assert main(["montecarlo", "paper-1", "--model", "averaged", "--n", "16",
+                 "--dist", "atmosphere.H_km=normal(20,2)"]) == 0
+    out = capsys.readouterr().out
+    stats = [line for line in out.splitlines() if " mean " in line]
+    assert len(stats) == 3
+    for line in stats:  # mean, std and the percentiles each followed by the line's unit
+        unit = re.search(r"mean \S+ (\S+),", line).group(1)
+        assert len(re.findall(rf"-?[\d.e+-]+ {re.escape(unit)}\b", line)) == 5, line
+    hours, days = (float(re.search(r"p50 (\S+)", line).group(1)) for line in stats[:2])
+    assert days == pytest.approx(hours / 24.0, rel=1e-5)
