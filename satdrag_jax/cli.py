@@ -39,7 +39,7 @@ import warnings
 from . import params, studies
 from .atmosphere import space_weather as space_weather_lookup
 from .atmosphere.space_weather import SpaceWeatherError
-from .constants import R_E_KM
+from .constants import MU_KM3_S2, R_E_KM
 from .estimation import fit
 from .estimation.observations import ObservationError, load_observations
 from .plotting.attitude import plot_phase_plane
@@ -163,8 +163,36 @@ def _method(config) -> str:
     return f" (adaptive, rtol {config.rtol:g})"
 
 
-def _summary(name, model, config, result, wall):
+def _start_utc(sc):
+    """The run's start where the scenario has a date: ``datetime64[s]`` UTC where it also gives
+    the time of day (``atmosphere.date_offset_days``), ``datetime64[D]`` (the day) otherwise,
+    ``None`` without a date."""
+    import numpy as np
+
+    date = sc.get("atmosphere.date")
+    if date is None:
+        return None
+    offset = sc.get("atmosphere.date_offset_days")
+    if offset is None:
+        return np.datetime64(str(date), "D")
+    return np.datetime64(str(date), "s") + np.timedelta64(round(float(offset) * 86400.0), "s")
+
+
+def _summary(name, model, config, result, wall, start_utc=None):
+    import numpy as np
+
     d = result.to_dict()
+    a = d["p_km"] / (1.0 - d["e"] ** 2)  # the end state's semi-major axis and apogee
+    ra = a * (1.0 + d["e"])
+    period_min = 2.0 * math.pi * math.sqrt(a**3 / MU_KM3_S2) / 60.0
+    when = []
+    if start_utc is not None and math.isfinite(d["t_hours"]):
+        if start_utc.dtype == np.dtype("datetime64[D]"):  # the day only: no end instant
+            when = [(f"  start        on {start_utc} (UTC; a time of day is kept only with a "
+                     f"flux history), {d['t_hours'] / 24.0:.4f} days long")]
+        else:
+            end = start_utc + np.timedelta64(round(d["t_hours"] * 3600.0), "s")
+            when = [f"  start, end   {start_utc}Z to {end}Z (UTC)"]
     lines = [
         f"{name}: model {model}{_method(config) if model == 'exact' else ''}: {d['status']}",
         ("  revolutions  n/a (closed forms)" if not math.isfinite(d["revolutions"])
@@ -173,10 +201,12 @@ def _summary(name, model, config, result, wall):
         f"  e            {d['e']:.6f}",
         (f"  perigee      radius {d['rp_km']:.3f} km, altitude {d['hp_km']:.3f} km, "
          f"change {d['drp_km']:+.4f} km"),
-        f"  p            {d['p_km']:.3f} km",
+        f"  apogee       radius {ra:.3f} km, altitude {ra - R_E_KM:.3f} km",
+        f"  orbit        a {a:.3f} km, p {d['p_km']:.3f} km, period {period_min:.3f} min",
         f"  apsides      sigma {d['sigma_deg']:.6f} deg",
         (f"  plane        i {d['i_deg']:.6f} deg, node {d['node_deg']:.6f} deg, "
          f"omega {d['omega_deg']:.6f} deg"),
+        *when,
         f"  wall         {wall:.2f} s",
     ]
     return "\n".join(lines)
@@ -219,7 +249,7 @@ def _cmd_run(args):
         print(_json(out))
     else:
         config, _ = params.split(sc)
-        print(_summary(sc.name, args.model, config, result, wall))
+        print(_summary(sc.name, args.model, config, result, wall, _start_utc(sc)))
     return 0 if result.status_name in ("stopped", "reentered") else 1
 
 

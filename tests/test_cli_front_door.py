@@ -232,3 +232,23 @@ def test_monte_carlo_summary_gives_every_figure_its_unit_and_days(capsys):
         assert len(re.findall(rf"-?[\d.e+-]+ {re.escape(unit)}\b", line)) == 5, line
     hours, days = (float(re.search(r"p50 (\S+)", line).group(1)) for line in stats[:2])
     assert days == pytest.approx(hours / 24.0, rel=1e-5)
+
+
+def test_run_summary_gives_apogee_period_and_dates(capsys):
+    import math
+    import re
+
+    from satdrag_jax.constants import MU_KM3_S2, R_E_KM
+
+    assert main(["run", "paper-1", "--model", "averaged",
+                 "--set", "orbit.epoch=2020-06-01"]) == 0
+    out = capsys.readouterr().out
+    e = float(re.search(r"\n  e +(\S+)", out).group(1))
+    rp = float(re.search(r"perigee +radius (\S+) km", out).group(1))
+    ra, ha = (float(x) for x in re.search(r"apogee +radius (\S+) km, altitude (\S+) km", out).groups())
+    a, period = (float(x) for x in re.search(r"orbit +a (\S+) km, .* period (\S+) min", out).groups())
+    assert ra == pytest.approx(rp * (1 + e) / (1 - e), rel=1e-6)  # to the printed digits
+    assert (ha, a) == (pytest.approx(ra - R_E_KM, abs=2e-3), pytest.approx((ra + rp) / 2, rel=1e-6))
+    assert period == pytest.approx(2 * math.pi * math.sqrt(a**3 / MU_KM3_S2) / 60, rel=1e-5)
+    days = float(re.search(r"duration .*\((\S+) days\)", out).group(1))
+    assert "on 2020-06-01 (UTC" in out and f"{days:.4f} days long" in out
