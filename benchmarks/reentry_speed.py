@@ -65,8 +65,8 @@ def main(argv=None) -> None:
     lines = [
         f"# `satdrag reentry` with {args.n} members: fresh process, cold and warm caches", "",
         f"Measured: {datetime.date.today().isoformat()}", "",
-        f"Machine: {machine()}; load average {load0:.2f} at the start, "
-        f"{os.getloadavg()[0]:.2f} at the end.", "",
+        (f"Machine: {machine()}; load average {load0:.2f} at the start, "
+         f"{os.getloadavg()[0]:.2f} at the end."), "",
         "| case | caches | process wall s | in predict_reentry s | status | median re-entry |",
         "|---|---|---:|---:|---|---|",
     ]
