@@ -485,7 +485,9 @@ def _run_study(kind, args):
         _check_plot(args.plot)
     if args.out is not None:
         check_out_path(args.out)
-    host_devices()
+    client, local = _dask_client(args)
+    if client is None:
+        host_devices()  # on a cluster each worker uses its own devices
     _setup_jax()
 
     def stop(signum, frame):
@@ -506,12 +508,14 @@ def _run_study(kind, args):
     warnings.showwarning = warn
     t0 = time.perf_counter()
     try:
+        where = {"client": False if client is None else client}
         if kind == "sweep":
             df = studies.sweep(sc, grid, model=args.model, out=args.out, chunk_size=args.chunk,
-                               resume=args.resume)
+                               resume=args.resume, **where)
         else:
             df = studies.monte_carlo(sc, dists, n=args.n, seed=args.seed, model=args.model,
-                                     out=args.out, chunk_size=args.chunk, resume=args.resume)
+                                     out=args.out, chunk_size=args.chunk, resume=args.resume,
+                                     **where)
     except KeyboardInterrupt:
         if args.out is not None:
             print(f"satdrag: interrupted; finished chunks are saved in {args.out}.chunks: run "
@@ -521,6 +525,10 @@ def _run_study(kind, args):
     finally:
         signal.signal(signal.SIGTERM, previous)
         caught.__exit__(None, None, None)
+        if client is not None:
+            client.close()
+        if local is not None:
+            local.close()
     wall = time.perf_counter() - t0
     if kind == "montecarlo" and args.plot is not None:
         _write_plot(lambda path: plot_lifetimes(
@@ -760,6 +768,49 @@ def _add_study_options(p, models):
                    help="continue an interrupted run from the chunks saved beside --out")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _add_space_weather_option(p)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="run the chunks on the Dask cluster of this running `dask scheduler` "
+                       "(e.g. tcp://HOST:8786; needs the dask extra; default: this process)")
+    where.add_argument("--workers", type=_positive_int, metavar="N", default=None,
+                       help="run the chunks on a local Dask cluster of N worker processes "
+                       "(needs the dask extra; default: this process, its members split over "
+                       "the cores)")
+
+
+SCHEDULER_TIMEOUT_S = 15
+"""Seconds `--scheduler` waits to connect before giving up."""
+
+
+def _dask_client(args):
+    """``(client, local_cluster)`` for --scheduler / --workers, ``(None, None)`` without;
+    the dashboard's address on stderr."""
+    if args.scheduler is None and args.workers is None:
+        return None, None
+    import logging
+
+    from .studies.cluster import dashboard, import_distributed
+
+    distributed = import_distributed()
+    local = None
+    try:
+        if args.workers is not None:
+            local = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                                             processes=True, silence_logs=logging.ERROR)
+            client = distributed.Client(local)
+        else:
+            client = distributed.Client(args.scheduler, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        if local is not None:
+            local.close()
+        what = (f"--scheduler {args.scheduler!r}: cannot connect" if local is None
+                else f"--workers {args.workers}: cannot start a local cluster")
+        raise ScenarioError(f"{what} ({_one_line(str(exc))})") from None
+    n = len(client.scheduler_info().get("workers", {}))
+    link = dashboard(client)
+    print(f"satdrag: Dask cluster, {n} worker{'' if n == 1 else 's'} now"
+          + (f"; dashboard {link}" if link else ""), file=sys.stderr)
+    return client, local
 
 
 def _add_space_weather_option(p):

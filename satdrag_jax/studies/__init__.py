@@ -4,7 +4,8 @@
   resumable, sharded over devices and processes;
 - [`satdrag_jax.studies.members`][satdrag_jax.studies.members]: the members: grids, distributions and their draws;
 - [`satdrag_jax.studies.storage`][satdrag_jax.studies.storage]: the result tables and the chunks saved as they finish;
-- [`satdrag_jax.studies.devices`][satdrag_jax.studies.devices]: a chunk on the devices, and the processes' coordination.
+- [`satdrag_jax.studies.devices`][satdrag_jax.studies.devices]: a chunk on the devices, and the processes' coordination;
+- [`satdrag_jax.studies.cluster`][satdrag_jax.studies.cluster]: the chunks as tasks on a Dask cluster.
 """
 
 from .members import DISTRIBUTIONS, Dist, draw, parse_dist, parse_dist_spec, parse_grid

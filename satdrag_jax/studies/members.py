@@ -228,6 +228,18 @@ class Members:
     n: int
     values: Callable[[np.ndarray], dict[str, np.ndarray]]  # member indices -> {name: values}
     digest: str  # SHA-256 of what defines the members
+    spec: tuple  # the checked arguments that define them, for members_from_spec (plain data)
+
+
+def members_from_spec(spec: tuple) -> Members:
+    """The members that ``Members.spec`` defines: how a worker process rebuilds a study's
+    members from plain data (the grid's arrays or the distributions, ``n`` and ``seed``)
+    rather than from a pickled closure."""
+    if spec[0] == "sweep":
+        return grid_members(dict(spec[1]))
+    if spec[0] == "monte_carlo":
+        return mc_members(dict(spec[1]), spec[2], spec[3])
+    raise ValueError(f"members spec of unknown kind {spec[0]!r}")
 
 
 def grid_members(grid: Mapping[str, Any]) -> Members:
@@ -255,7 +267,8 @@ def grid_members(grid: Mapping[str, Any]) -> Members:
     h = hashlib.sha256(b"sweep")
     for k, a in zip(keys, axes):
         h.update(k.encode() + b"\0" + a.astype("<f8").tobytes())
-    return Members("sweep", tuple(names), tuple(keys), n, values, h.hexdigest())
+    spec = ("sweep", tuple(zip(names, axes)))
+    return Members("sweep", tuple(names), tuple(keys), n, values, h.hexdigest(), spec)
 
 
 def mc_members(dists: Mapping[str, Any], n: int, seed: int) -> Members:
@@ -279,7 +292,8 @@ def mc_members(dists: Mapping[str, Any], n: int, seed: int) -> Members:
 
     text = json.dumps([int(n), int(seed), [[k, str(d)] for k, d in zip(keys, specs)]])
     digest = hashlib.sha256(b"monte_carlo" + text.encode()).hexdigest()
-    return Members("monte_carlo", tuple(names), tuple(keys), int(n), values, digest)
+    spec = ("monte_carlo", tuple(zip(names, specs)), int(n), int(seed))
+    return Members("monte_carlo", tuple(names), tuple(keys), int(n), values, digest, spec)
 
 
 def _no_duplicates(names, keys, label):

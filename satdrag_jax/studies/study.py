@@ -40,6 +40,10 @@ Execution:
   writes ``out``. Every process returns the whole table. Processes coordinate only through
   JAX's distributed runtime (barriers and the gather), never during a chunk, so one slow host
   delays only the end of the study.
+- **A Dask cluster.** Given a ``distributed.Client`` (``client=``, or the active one), each
+  chunk is one task (see [`satdrag_jax.studies.cluster`][satdrag_jax.studies.cluster]),
+  handed out as workers free up; each task saves its chunk to ``OUT.chunks/`` itself, so a
+  lost worker's chunks are recomputed by the scheduler and a lost client resumes as above.
 - **Bad members.** A member whose values are inadmissible (``atmosphere.H_km <= 0``, ``e0 >=
   1``, ``stop.e > e0``, a non-finite value: the scenario file's own checks) is run with the
   base scenario's values instead and reported with status "invalid" and NaN results; the
@@ -58,6 +62,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -67,6 +72,7 @@ from ..results import RESULT_FIELDS
 from ..scenario import EPS_FACTORS, SIZE_KEYS, Scenario, ScenarioError, load_scenario
 from ..status import INVALID, STATUS_NAMES
 from ..version import __version__
+from . import cluster
 from .devices import agree, barrier, collect, dispatch, gather, sharded
 from .members import Members, admissible, grid_members, mc_members
 from .storage import MANIFEST_FORMAT, Sidecar, StorageError, check_out_path, write_table
@@ -225,6 +231,15 @@ def _plan(n: int, chunk_size: int, devices) -> _Plan:
     return _Plan(chunks, padded, mine, devices, nproc, pid)
 
 
+def _space_weather_file(sc: Scenario) -> str | None:
+    """The space-weather file a dated NRLMSIS scenario reads (None for the others)."""
+    if sc.values.get("atmosphere.model") == "msis" and "atmosphere.date" in sc.values:
+        from ..atmosphere.space_weather import load_space_weather
+
+        return str(load_space_weather().path.resolve())
+    return None
+
+
 def _open_sidecar(sidecar: Sidecar, sc: Scenario, members: Members, model: str,
                   chunk_size: int, plan: _Plan, resume: bool) -> None:
     """Check the chunk folder against the inputs (a resume must match them) and start it
@@ -236,11 +251,9 @@ def _open_sidecar(sidecar: Sidecar, sc: Scenario, members: Members, model: str,
         "chunk_size": chunk_size,
         "version": __version__,
     }
-    if sc.values.get("atmosphere.model") == "msis" and "atmosphere.date" in sc.values:
-        # A dated NRLMSIS scenario reads the space-weather file: a resume must read the same.
-        from ..atmosphere.space_weather import load_space_weather
-
-        parts["space_weather"] = hashlib.sha256(load_space_weather().path.read_bytes()).hexdigest()
+    sw = _space_weather_file(sc)
+    if sw is not None:  # a resume must read the same file
+        parts["space_weather"] = hashlib.sha256(Path(sw).read_bytes()).hexdigest()
     manifest = {
         "format": MANIFEST_FORMAT, "kind": members.kind, "scenario": sc.name,
         "model": model, "keys": list(members.names), "n": members.n, "chunk_size": chunk_size,
@@ -257,17 +270,45 @@ def _open_sidecar(sidecar: Sidecar, sc: Scenario, members: Members, model: str,
         sidecar.start(manifest)
 
 
+def _chunk_inputs(prepared: runner.Prepared, members: Members,
+                  idx: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``(ok, varying)`` for the members ``idx``: which are admissible, and the values each
+    runs with (an inadmissible member runs with the base scenario's and is reported invalid)."""
+    given = members.values(idx)
+    ok = admissible(given, members.keys, members.names, prepared.scenario.values)
+    varying = {k: np.where(ok, given[nm], prepared.base[k])
+               for k, nm in zip(members.keys, members.names)}
+    return ok, varying
+
+
+def _chunk_results(out, ok: np.ndarray) -> dict[str, np.ndarray]:
+    """A dispatched chunk's results as NumPy arrays, its inadmissible members invalid."""
+    res = collect(out, len(ok))
+    if not ok.all():
+        for f in _FLOAT_FIELDS:
+            res[f] = np.where(ok, res[f], np.nan)
+        res["status"] = np.where(ok, res["status"], INVALID)
+        res["in_validity"] = res["in_validity"] & ok
+    return res
+
+
+def _saved_chunks(sidecar: Sidecar | None, plan: _Plan, run_order: np.ndarray) -> dict[int, dict]:
+    """This process's chunks that an interrupted run saved, read back (damaged ones left out)."""
+    results: dict[int, dict] = {}
+    if sidecar is not None:
+        for c in plan.mine:
+            res = sidecar.load(c, run_order[plan.chunks[c][0]:plan.chunks[c][1]])
+            if res is not None:
+                results[c] = res
+    return results
+
+
 def _run_chunks(prepared: runner.Prepared, model: str, members: Members, plan: _Plan,
                 run_order: np.ndarray, sidecar: Sidecar | None, progress) -> dict[int, dict]:
     """This process's chunks: those saved by an interrupted run read back, the others run
     (each dispatched before the previous one is collected and saved)."""
     chunks = plan.chunks
-    results: dict[int, dict] = {}
-    if sidecar is not None:
-        for c in plan.mine:
-            res = sidecar.load(c, run_order[chunks[c][0]:chunks[c][1]])
-            if res is not None:
-                results[c] = res
+    results = _saved_chunks(sidecar, plan, run_order)
     todo = [c for c in plan.mine if c not in results]
     total = sum(chunks[c][1] - chunks[c][0] for c in plan.mine)
     done = total - sum(chunks[c][1] - chunks[c][0] for c in todo)
@@ -275,12 +316,7 @@ def _run_chunks(prepared: runner.Prepared, model: str, members: Members, plan: _
 
     def finish(c, ok, out):
         start, stop = chunks[c]
-        res = collect(out, stop - start)
-        if not ok.all():
-            for f in _FLOAT_FIELDS:
-                res[f] = np.where(ok, res[f], np.nan)
-            res["status"] = np.where(ok, res["status"], INVALID)
-            res["in_validity"] = res["in_validity"] & ok
+        res = _chunk_results(out, ok)
         if sidecar is not None:
             sidecar.save(c, res, run_order[start:stop])
         results[c] = res
@@ -292,10 +328,7 @@ def _run_chunks(prepared: runner.Prepared, model: str, members: Members, plan: _
         pending = None
         for c in todo:
             start, stop = chunks[c]
-            given = members.values(run_order[start:stop])
-            ok = admissible(given, members.keys, members.names, prepared.scenario.values)
-            varying = {k: np.where(ok, given[nm], prepared.base[k])
-                       for k, nm in zip(members.keys, members.names)}
+            ok, varying = _chunk_inputs(prepared, members, run_order[start:stop])
             running = (c, ok, dispatch(fn, mesh, prepared.fixed, varying, plan.padded))
             if pending is not None:
                 finish(*pending)
@@ -324,18 +357,25 @@ def _table(members: Members, results: dict[int, dict], plan: _Plan,
 
 
 def _study(scenario, members: Members, model: str, out, chunk_size: int | None, resume: bool,
-           progress, devices) -> pd.DataFrame:
+           progress, devices, client=None) -> pd.DataFrame:
     """Run ``members`` of ``scenario`` through ``model``: check, plan the chunks, open the
-    chunk folder, order the members, run the chunks, gather them and write the table."""
+    chunk folder, order the members, run the chunks (here or on a Dask cluster), gather them
+    and write the table."""
     t_start = time.perf_counter()
     sc = load_scenario(scenario)
     chunk_size = _check_chunk_size(chunk_size, model)
+    client = cluster.resolve_client(client)
+    if client is not None and devices is not None:
+        raise ScenarioError("devices: not with a Dask client (each worker uses its own devices)")
     path = check_out_path(out) if out is not None else None
     if resume and path is None:
         raise ScenarioError("resume: needs an output file (out / --out) whose chunks to resume")
     keys = tuple(sorted(members.keys))
     prepared = _prepare(sc, keys, model)
     plan = _plan(members.n, chunk_size, devices)
+    if client is not None and plan.nproc > 1:
+        raise ScenarioError("client: a Dask study runs from one process, not under "
+                            "jax.distributed (several processes)")
     sidecar = None
     if path is not None:
         sidecar = Sidecar(path)
@@ -343,7 +383,18 @@ def _study(scenario, members: Members, model: str, out, chunk_size: int | None, 
         if sidecar is not None:
             _open_sidecar(sidecar, sc, members, model, chunk_size, plan, resume)
         run_order = _run_order(sc, keys, members, model, plan.devices)
-        results = _run_chunks(prepared, model, members, plan, run_order, sidecar, progress)
+        timeline = None
+        if client is None:
+            results = _run_chunks(prepared, model, members, plan, run_order, sidecar, progress)
+        else:
+            results = _saved_chunks(sidecar, plan, run_order)
+            done = sum(plan.chunks[c][1] - plan.chunks[c][0] for c in results)
+            bar = _Progress(progress, members.n, done, f"{members.kind} {model}", True)
+            try:
+                timeline = cluster.run_chunks(client, sc, model, members, plan, run_order, path,
+                                              results, bar, _space_weather_file(sc))
+            finally:
+                bar.close()
         if plan.nproc > 1:
             results = gather(results, plan.chunks, plan.nproc, plan.pid)
         df = _table(members, results, plan, run_order)
@@ -361,13 +412,17 @@ def _study(scenario, members: Members, model: str, out, chunk_size: int | None, 
         if sidecar is not None:
             sidecar.release()  # on an error; the saved chunks stay for a resume
     df.attrs["wall_s"] = time.perf_counter() - t_start
+    if timeline is not None:  # after the file is written: it is the one a single process writes
+        df.attrs["chunk_timeline"] = [
+            {"chunk": d.chunk, "worker": d.worker, "t_start": d.t_start, "t_end": d.t_end}
+            for d in timeline]
     return df
 
 
 def sweep(scenario: Scenario | str, grid: Mapping[str, Any], model: str = DEFAULT_MODEL,
           out: str | os.PathLike | None = None, chunk_size: int | None = None,
           resume: bool = False, progress: bool | Callable[[int, int], None] | None = None,
-          devices: Sequence | None = None) -> pd.DataFrame:
+          devices: Sequence | None = None, client=None) -> pd.DataFrame:
     """The full factorial grid over scenario keys, one row per member.
 
     Args:
@@ -386,12 +441,18 @@ def sweep(scenario: Scenario | str, grid: Mapping[str, Any], model: str = DEFAUL
         progress: None for a progress bar when stderr is a terminal; True always; False never;
             or a callable ``progress(done, total)`` called after each saved chunk.
         devices: the devices to shard each chunk over (default ``jax.local_devices()``).
+        client: a ``distributed.Client``: each chunk runs as one task on its Dask cluster,
+            on the worker's own devices (see [`satdrag_jax.studies.cluster`][satdrag_jax.studies.cluster]);
+            ``None`` (default): the active client if there is one, else this process;
+            ``False``: this process even with a client active.
 
     Returns:
         A ``pandas.DataFrame``: the grid keys (in their own units), then the
         ``RESULT_FIELDS`` (``status`` as text; hours, km and deg as their names say, see
         [`Result`][satdrag_jax.results.Result]). ``df.attrs`` records the kind, scenario, model,
-        devices, processes and ``wall_s``.
+        devices, processes and ``wall_s``; on a cluster also ``chunk_timeline``, one
+        ``{"chunk", "worker", "t_start", "t_end"}`` per chunk run (seconds since the epoch), in
+        the order finished.
 
     Several processes (hosts): in each of them, before the study,
     ``jax.distributed.initialize(coordinator_address="HOST0:PORT", num_processes=N,
@@ -405,14 +466,14 @@ def sweep(scenario: Scenario | str, grid: Mapping[str, Any], model: str = DEFAUL
             [`run`][satdrag_jax.runner.run].
     """
     return _study(scenario, grid_members(grid), model, out, chunk_size, resume, progress,
-                  devices)
+                  devices, client)
 
 
 def monte_carlo(scenario: Scenario | str, dists: Mapping[str, Any], n: int, seed: int = 0,
                 model: str = DEFAULT_MODEL, out: str | os.PathLike | None = None,
                 chunk_size: int | None = None, resume: bool = False,
                 progress: bool | Callable[[int, int], None] | None = None,
-                devices: Sequence | None = None) -> pd.DataFrame:
+                devices: Sequence | None = None, client=None) -> pd.DataFrame:
     """``n`` members with keys drawn independently from distributions, one row per member.
 
     Args:
@@ -426,8 +487,9 @@ def monte_carlo(scenario: Scenario | str, dists: Mapping[str, Any], n: int, seed
             per member (see [`draw`][satdrag_jax.studies.members.draw]): the same seed gives the same members whatever the
             chunk size, devices or processes, and member ``i`` of a run of ``n`` is member
             ``i`` of any longer run.
-        model, out, chunk_size, resume, progress, devices: as for [`sweep`][satdrag_jax.studies.study.sweep] (several
-            processes likewise).
+        model, out, chunk_size, resume, progress, devices, client: as for
+            [`sweep`][satdrag_jax.studies.study.sweep] (several processes, a Dask cluster
+            likewise).
 
     Returns:
         A ``pandas.DataFrame``: the drawn keys (named as given), then the
@@ -439,7 +501,7 @@ def monte_carlo(scenario: Scenario | str, dists: Mapping[str, Any], n: int, seed
         RuntimeError: if float64 is not enabled.
     """
     return _study(scenario, mc_members(dists, n, seed), model, out, chunk_size, resume,
-                  progress, devices)
+                  progress, devices, client)
 
 
 # --- Summaries ----------------------------------------------------------------------------------

@@ -1,0 +1,232 @@
+"""A study's chunks as tasks on a Dask cluster.
+
+[`sweep`][satdrag_jax.studies.study.sweep] and [`monte_carlo`][satdrag_jax.studies.study.monte_carlo] given a
+``distributed.Client`` (or run while one is active) send each chunk to the cluster as one task,
+[`run_chunk`][satdrag_jax.studies.cluster.run_chunk]. The scheduler hands chunks out as workers
+free up, so a fast worker takes more of them and a slow one holds up only its own; a worker that
+is lost has its chunks recomputed elsewhere; workers may join while the study runs.
+
+A task carries plain data only (a [`ChunkTask`][satdrag_jax.studies.cluster.ChunkTask]: the
+scenario, the model, what defines the members, the chunk's member indices, the output path,
+the space-weather file and the compilation cache), never a closure. A worker builds the jitted,
+vmapped batch once and keeps it for every later chunk of the same study
+(``_worker_state``); with the client's persistent compilation cache on a shared file system,
+a worker that joins late, or replaces a lost one, reads the compiled program instead of
+compiling it. Each task writes its chunk to ``OUT.chunks/`` itself, so a chunk is safe as
+soon as it is computed, whatever happens to the client; the client holds the lock, reads the
+chunks back as they finish (in the results) and writes the final file, which is the file a
+single process writes.
+
+``distributed`` is an optional dependency (the ``dask`` extra); this module imports it only
+inside the functions that need it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..scenario import Scenario, ScenarioError
+
+INSTALL_HINT = "pip install 'satdrag_jax[dask]'"
+"""How to install what a study on a cluster needs."""
+
+
+class ClusterError(ScenarioError):
+    """A study on a cluster could not go on (a chunk that killed its workers, a lost
+    scheduler); the finished chunks stay saved for a resume."""
+
+
+def import_distributed():
+    """The ``distributed`` module, or a ScenarioError naming the extra to install."""
+    try:
+        import distributed
+    except ImportError:
+        raise ScenarioError(f"a study on a Dask cluster needs the distributed package "
+                            f"({INSTALL_HINT})") from None
+    return distributed
+
+
+def resolve_client(client) -> Any | None:
+    """The client a study runs on: ``client`` itself, or for ``None`` the active client (if
+    ``distributed`` is imported and has one), or for ``False`` none."""
+    if client is False:
+        return None
+    if client is None:
+        if "distributed" not in sys.modules:
+            return None
+        try:
+            return sys.modules["distributed"].default_client()
+        except ValueError:  # no client is active
+            return None
+    distributed = import_distributed()
+    if not isinstance(client, distributed.Client):
+        raise ScenarioError(f"client: {type(client).__name__} is not a distributed.Client "
+                            "(give a Client, None for the active one, or False)")
+    return client
+
+
+def dashboard(client) -> str | None:
+    """The address of the cluster's dashboard, where the scheduler serves one."""
+    services = client.scheduler_info().get("services", {})
+    return client.dashboard_link if "dashboard" in services else None
+
+
+class ChunkTask(NamedTuple):
+    """One chunk of a study, as the plain data a worker needs to run it.
+
+    Attributes:
+        scenario: the study's base scenario.
+        model: the model every member runs.
+        members: ``Members.spec`` (the grid's arrays, or the distributions with ``n`` and
+            ``seed``).
+        digest: the SHA-256 of the study's inputs (the key of the worker's prepared batch).
+        chunk: the chunk's number.
+        member: the indices of the members it runs, in the order run.
+        size: the members of the study's largest chunk: every chunk is run padded to it (one
+            compilation per study).
+        out: the study's output file (the chunk goes to ``OUT.chunks/``), or None.
+        space_weather: the space-weather file the client uses, or None.
+        cache_dir: the client's persistent compilation cache (``jax_compilation_cache_dir``),
+            or None.
+    """
+
+    scenario: Scenario
+    model: str
+    members: tuple
+    digest: str
+    chunk: int
+    member: np.ndarray
+    size: int
+    out: str | None
+    space_weather: str | None
+    cache_dir: str | None
+
+
+class ChunkDone(NamedTuple):
+    """A chunk's results and where and when it ran (seconds since the epoch)."""
+
+    chunk: int
+    results: dict
+    worker: str
+    t_start: float
+    t_end: float
+
+
+_STATE: dict[str, tuple] = {}
+"""A worker's prepared study: the digest of its inputs -> (prepared, members, mesh, function,
+padded size). Kept while the worker runs that study's chunks."""
+_STATE_LOCK = threading.Lock()
+
+
+def _worker_state(task: ChunkTask) -> tuple:
+    """The prepared batch of the task's study on this worker, built at its first chunk."""
+    key = f"{task.digest}:{task.size}"
+    with _STATE_LOCK:  # a worker with several threads builds it once
+        if key not in _STATE:
+            _STATE.clear()  # one study at a time per worker: the previous one's arrays go
+            _STATE[key] = _prepare_worker(task)
+        return _STATE[key]
+
+
+def _prepare_worker(task: ChunkTask) -> tuple:
+    import jax
+
+    from .devices import sharded
+    from .members import members_from_spec
+    from .study import _prepare
+
+    jax.config.update("jax_enable_x64", True)  # the client checked float64; a worker too
+    if task.cache_dir and not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", task.cache_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    if task.space_weather is not None:
+        from ..atmosphere.space_weather import use_space_weather
+
+        use_space_weather(task.space_weather)
+    members = members_from_spec(task.members)
+    prepared = _prepare(task.scenario, tuple(sorted(members.keys)), task.model)
+    devices = tuple(jax.local_devices())
+    mesh, fn = sharded(prepared.config, task.model, prepared.keys, devices)
+    padded = -(-task.size // len(devices)) * len(devices)
+    return prepared, members, mesh, fn, padded
+
+
+def _compute_chunk(task: ChunkTask) -> dict:
+    """The results of one chunk, computed on this process's devices."""
+    from .devices import dispatch
+    from .study import _chunk_inputs, _chunk_results
+
+    prepared, members, mesh, fn, padded = _worker_state(task)
+    ok, varying = _chunk_inputs(prepared, members, task.member)
+    return _chunk_results(dispatch(fn, mesh, prepared.fixed, varying, padded), ok)
+
+
+def run_chunk(task: ChunkTask) -> ChunkDone:
+    """Run one chunk on a worker and save it to ``OUT.chunks/`` (the Dask task of a study)."""
+    from .storage import Sidecar
+
+    t_start = time.time()
+    res = _compute_chunk(task)
+    if task.out is not None:
+        Sidecar(Path(task.out)).save(task.chunk, res, task.member)
+    try:
+        from distributed import get_worker
+
+        worker = get_worker().address
+    except (ImportError, ValueError):  # run outside a worker (a test, a debugger)
+        worker = f"pid {os.getpid()}"
+    return ChunkDone(task.chunk, res, worker, t_start, time.time())
+
+
+def run_chunks(client, sc: Scenario, model: str, members, plan, run_order: np.ndarray,
+               out: Path | None, results: dict[int, dict], bar, space_weather: str | None,
+               ) -> list[ChunkDone]:
+    """Run the chunks of ``plan`` not in ``results`` as tasks on ``client``'s cluster, adding
+    each to ``results`` as it finishes; the chunk timeline (ChunkDone without the results)
+    in the order finished."""
+    import jax
+
+    distributed = import_distributed()
+    digest = hashlib.sha256(f"{sc.to_toml()}\0{model}\0{members.digest}".encode()).hexdigest()
+    cache_dir = jax.config.jax_compilation_cache_dir
+    size = plan.chunks[0][1] - plan.chunks[0][0]
+    futures = {}
+    for c, (start, stop) in enumerate(plan.chunks):
+        if c in results:
+            continue
+        task = ChunkTask(sc, model, members.spec, digest, c, run_order[start:stop], size,
+                         None if out is None else str(out.resolve()), space_weather, cache_dir)
+        # The key names the study and the chunk: the dashboard shows which chunk runs where.
+        futures[client.submit(run_chunk, task, key=f"satdrag-{digest[:12]}-chunk-{c:08d}",
+                              pure=False)] = c
+    timeline = []
+    try:
+        for future in distributed.as_completed(futures):
+            c = futures[future]
+            try:
+                done = future.result()
+            except distributed.client.FutureCancelledError:
+                raise ClusterError(f"chunk {c}: cancelled on the cluster") from None
+            except distributed.scheduler.KilledWorker as exc:
+                raise ClusterError(f"chunk {c}: {_one_line(exc)} (a worker died each time it "
+                                   "ran it); the finished chunks are saved: rerun with "
+                                   "--resume") from None
+            results[c] = done.results
+            timeline.append(done._replace(results={}))
+            bar.update(plan.chunks[c][1] - plan.chunks[c][0])
+    except BaseException:
+        client.cancel(list(futures))
+        raise
+    return timeline
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
