@@ -220,7 +220,8 @@ def build(values: dict, config: Config) -> Params:
     Pure ``jax.numpy``: traceable, vmappable and differentiable in every value. Lengths are
     divided by ``r1`` (``atmosphere.r1_km``), angles converted from deg to rad,
     ``stop.days`` to ``tau``; without ``vehicle.eps``, ``eps = rho1 r1 S / (2 m)``, eq. (1.4),
-    from ``rho1_kg_m3`` (kg/m^3), ``r1`` in m, ``area_m2`` (m^2) and ``mass_kg`` (kg).
+    from ``rho1_kg_m3`` (kg/m^3), ``r1`` in m, ``area_m2`` (m^2) and ``mass_kg`` (kg), or
+    ``eps = rho1 r1 / (2 B)`` from the ballistic coefficient ``bc_kg_m2`` (kg/m^2, ``cx`` 1).
     Inadmissible values are not an error here: they make ``Params.valid`` false, which the
     models turn into status 3 (invalid).
 
@@ -259,7 +260,10 @@ def build(values: dict, config: Config) -> Params:
     else:  # eq. (1.4): rho1 [kg/m^3] * r1 [m] * S [m^2] / (2 m [kg])
         # Without rho1_kg_m3 (msis only: the scenario checks it) NRLMSIS's density at r1.
         rho1 = f["vehicle.rho1_kg_m3"] if "vehicle.rho1_kg_m3" in f else jnp.exp(ln_rho1)
-        eps = rho1 * r1 * 1e3 * f["vehicle.area_m2"] / (2.0 * f["vehicle.mass_kg"])
+        if "vehicle.bc_kg_m2" in f:  # B = m / (Cd S) holds Cd too: cx is 1 beside it
+            eps = rho1 * r1 * 1e3 / (2.0 * f["vehicle.bc_kg_m2"])
+        else:
+            eps = rho1 * r1 * 1e3 * f["vehicle.area_m2"] / (2.0 * f["vehicle.mass_kg"])
     inf = jnp.asarray(jnp.inf, dtype=jnp.float64)
     e_stop = f.get("stop.e", -inf)
     hp_stop = f.get("stop.perigee_altitude_km")

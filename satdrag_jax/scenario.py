@@ -50,9 +50,18 @@ ALTERNATIVE_KEYS = {"orbit.ha0_km": "orbit.e0", "vehicle.cd": "vehicle.cx",
                     "orbit.epoch": "atmosphere.date"}
 """Keys in the terms users have, each another way to give a paper-terms key (its value here):
 the apogee height gives ``orbit.e0``, the drag coefficient ``vehicle.cx``, the epoch
-``atmosphere.date`` (and ``atmosphere.date_offset_days``). They are read when the scenario is
-built and stored as that key, so every model, study and output sees the paper's terms; a
-scenario gives one or the other, never both."""
+``atmosphere.date`` and ``atmosphere.date_offset_days``. They are read when the scenario is
+built and stored as that key, so every model and study sees the paper's terms (the scenario
+keeps them as written, [`Scenario.written`][satdrag_jax.scenario.Scenario], for
+[`to_toml`][satdrag_jax.scenario.Scenario.to_toml]); a scenario gives one or the other, never
+both."""
+DERIVED_KEYS = {"orbit.ha0_km": ("orbit.e0",), "vehicle.cd": ("vehicle.cx",),
+                "orbit.epoch": ("atmosphere.date", "atmosphere.date_offset_days")}
+"""The stored keys each of [`ALTERNATIVE_KEYS`][satdrag_jax.scenario.ALTERNATIVE_KEYS] gives."""
+BC_KEY = "vehicle.bc_kg_m2"
+"""The ballistic coefficient B = m / (Cd S), kg/m^2: with ``vehicle.rho1_kg_m3`` (or NRLMSIS's
+density) it gives ``eps cx = rho1 r1 / (2 B)``, so it stands for ``vehicle.cx``/``cd``,
+``area_m2`` and ``mass_kg`` together (``cx`` is then 1)."""
 STOP_KEYS = ("stop.e", "stop.perigee_altitude_km", "stop.days")
 """The stop conditions; a run ends at the first one met."""
 MSIS_ACTIVITY_KEYS = ("atmosphere.f107", "atmosphere.f107a", "atmosphere.ap")
@@ -145,8 +154,8 @@ SCHEMA: dict[str, dict[str, _Field]] = {
                          "orbit.rp0_km it gives orbit.e0 = (ra - rp)/(ra + rp), instead of e0"),
         "epoch": _Field(str, check=_iso_datetime,
                         doc="start time, ISO 8601 date-time (a TOML date-time too; without an "
-                        "offset it is UTC): gives atmosphere.date, its day, and with activity "
-                        "'history' atmosphere.date_offset_days, its time of day"),
+                        "offset it is UTC): gives atmosphere.date, its day, and "
+                        "atmosphere.date_offset_days, its time of day"),
         "sigma0_deg": _Field(float, 0.0, check=_ANGLE,
                              doc="line of apsides (argument of perigee) at start, deg"),
         "theta0_deg": _Field(float, 0.0, check=_ANGLE, doc="true anomaly at start, deg"),
@@ -178,8 +187,11 @@ SCHEMA: dict[str, dict[str, _Field]] = {
                            "atmosphere.date on, changing over the run; Ap fixed at "
                            "atmosphere.ap, default 15; the annual mean season)"),
         "date_offset_days": _Field(float, check=_range(0.0, None),
-                                   doc="msis activity 'history': the run starts this many "
-                                   "days after 00:00 UT of atmosphere.date (default 0)"),
+                                   doc="with atmosphere.date: the run starts this many days "
+                                   "after 00:00 UT of that day (default 0); the start within "
+                                   "the flux history with activity 'history', otherwise only "
+                                   "the start and end times printed (the activity is the "
+                                   "day's)"),
         "reference_offset_days": _Field(float, check=_range(0.0, None),
                                         doc="msis activity 'history': the time (days after "
                                         "00:00 UT of atmosphere.date) at which the density is "
@@ -212,6 +224,10 @@ SCHEMA: dict[str, dict[str, _Field]] = {
         "cx": _Field(float, 1.0, check=_NONNEG, doc="drag coefficient"),
         "cd": _Field(float, check=_NONNEG,
                      doc="drag coefficient Cd, the same as vehicle.cx (give one of them)"),
+        "bc_kg_m2": _Field(float, check=_POS,
+                           doc="ballistic coefficient B = m/(Cd S), kg/m^2: instead of cx (or "
+                           "cd), area_m2 and mass_kg; eps cx = rho1 r1/(2 B) (with "
+                           "rho1_kg_m3, or NRLMSIS's density with the msis atmosphere)"),
         "cy": _Field(float, 0.0, doc="lift coefficient (positive: outward radial component)"),
         "cn": _Field(float, 0.0, doc="lateral force coefficient, eq. (3.1)"),
         "control": _Field(str, "none", check=_choice(CONTROLS), doc="lift control law"),
@@ -336,10 +352,17 @@ class Scenario:
         values: every set key as ``"section.key" -> value`` (defaults filled in), read-only,
             in the units the key names carry (``_km``, ``_deg``, ``_kg_m3``, ``_m2``, ``_kg``,
             ``days``; ``e``, ``eps``, ``cx``, ``cy``, ``cn``, ``c1`` nondimensional).
+        written: the keys in the users' terms ([`ALTERNATIVE_KEYS`][satdrag_jax.scenario.ALTERNATIVE_KEYS])
+            as the scenario gave them (the epoch as ISO 8601 UTC), read-only: ``values``
+            holds the keys they give instead ([`DERIVED_KEYS`][satdrag_jax.scenario.DERIVED_KEYS]).
+            [`to_toml`][satdrag_jax.scenario.Scenario.to_toml] writes these in their place;
+            they take no part in comparing scenarios.
     """
 
     name: str
     values: Mapping[str, Any]
+    written: Mapping[str, Any] = dataclasses.field(
+        default_factory=lambda: MappingProxyType({}), compare=False, repr=False)
 
     def __getitem__(self, key: str):
         return self.values[key]
@@ -356,27 +379,59 @@ class Scenario:
         Raises:
             ScenarioError: an unknown key or an inadmissible value (the message names it).
         """
-        return build_scenario(self.name, nested_values(self.values), overrides)
+        given = {_normalise_override_key(k) for k in overrides}
+        new = build_scenario(self.name, nested_values(_stored(self.values)), overrides)
+        # A key as written stays where the overrides leave everything it was read with alone.
+        kept = {k: v for k, v in self.written.items()
+                if not given & _READ_WITH[k] and all(new.get(d) == self.get(d)
+                                                     for d in DERIVED_KEYS[k])}
+        if not kept:
+            return new
+        return dataclasses.replace(new, written=MappingProxyType({**kept, **new.written}))
 
     def numeric_keys(self) -> tuple[str, ...]:
         """The keys whose values are numbers (those that can be swept or differentiated)."""
         return tuple(k for k, v in self.values.items() if _field(k).kind is float)
 
     def to_toml(self) -> str:
-        """The scenario as TOML text that [`load_scenario`][satdrag_jax.scenario.load_scenario] reads back unchanged."""
+        """The scenario as TOML text that [`load_scenario`][satdrag_jax.scenario.load_scenario] reads back unchanged.
+
+        The keys in the users' terms are written as given ([`written`][satdrag_jax.scenario.Scenario]),
+        in place of the keys they give; every other key with its value (defaults filled in),
+        each with its doc and unit as a comment.
+        """
+        shown = dict(_stored(self.values))
+        for key, value in self.written.items():
+            for derived in DERIVED_KEYS[key]:
+                shown.pop(derived, None)
+            shown[key] = value
         lines = [f'name = "{self.name}"']
         for section, fields in SCHEMA.items():
-            keys = [k for k in fields if f"{section}.{k}" in self.values]
+            keys = [k for k in fields if f"{section}.{k}" in shown]
             if not keys:
                 continue
             lines.append("")
             lines.append(f"[{section}]")
             for k in keys:
-                v = self.values[f"{section}.{k}"]
+                v = shown[f"{section}.{k}"]
                 text = f'"{v}"' if isinstance(v, str) else repr(v)
                 unit = key_unit(f"{section}.{k}")
                 lines.append(f"{k} = {text:<14} # {fields[k].doc} [{unit}]")
         return "\n".join(lines) + "\n"
+
+
+def _stored(values: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The values a scenario is rebuilt from: all but ``vehicle.cx`` beside
+    ``vehicle.bc_kg_m2``, which includes the drag coefficient (``cx`` is then its default)."""
+    if BC_KEY in values:
+        return {k: v for k, v in values.items() if k != "vehicle.cx"}
+    return values
+
+
+# The keys each key in the users' terms is read with: overriding one of them rebuilds it.
+_READ_WITH = {"orbit.ha0_km": {"orbit.ha0_km", "orbit.e0", *SIZE_KEYS},
+              "vehicle.cd": {"vehicle.cd", "vehicle.cx", BC_KEY},
+              "orbit.epoch": {"orbit.epoch", "atmosphere.date", "atmosphere.date_offset_days"}}
 
 
 def _field(key: str) -> _Field:
@@ -442,8 +497,8 @@ def unknown_key_message(key: str, label: str | None = None, kinds=None) -> str:
     return f"{head}; sections: " + ", ".join(f"[{s}]" for s in SCHEMA) + " (see `satdrag keys`)"
 
 
-_UNITS = (("_kg_m3", "kg/m^3"), ("_km", "km"), ("_deg", "deg"), ("_days", "days"),
-          ("_m2", "m^2"), ("_kg", "kg"), ("_rot_per_rev", "rotations/rev"))
+_UNITS = (("_kg_m3", "kg/m^3"), ("_kg_m2", "kg/m^2"), ("_km", "km"), ("_deg", "deg"),
+          ("_days", "days"), ("_m2", "m^2"), ("_kg", "kg"), ("_rot_per_rev", "rotations/rev"))
 
 
 def key_unit(key: str) -> str:
@@ -543,7 +598,8 @@ def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, A
         given.add(section)
         # Setting one member of an exclusive group replaces the others.
         for group in (SIZE_KEYS, EPS_FACTORS + ("vehicle.eps",), ATTITUDE_STRENGTH_KEYS,
-                      ("orbit.e0", "orbit.ha0_km"), ("vehicle.cx", "vehicle.cd")):
+                      ("orbit.e0", "orbit.ha0_km"), ("vehicle.cx", "vehicle.cd"),
+                      ("vehicle.eps", "vehicle.area_m2", "vehicle.mass_kg", BC_KEY)):
             if key in group:
                 for other in group:
                     if other != key and not (key in EPS_FACTORS and other in EPS_FACTORS):
@@ -551,7 +607,7 @@ def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, A
         for other in _REPLACES.get(key, ()):
             flat.pop(other, None)
         flat[key] = v
-    _resolve_alternatives(flat)
+    written = _resolve_alternatives(flat)
 
     values: dict[str, Any] = {}
     for section, fields in SCHEMA.items():
@@ -585,13 +641,16 @@ def build_scenario(name: str, data: Mapping[str, Any], overrides: Mapping[str, A
     if not isinstance(name, str) or not name or not name.isprintable():
         raise ScenarioError(f"name = {_fmt(name)}: must be a non-empty string of printable "
                             "characters")
-    return Scenario(name=name, values=MappingProxyType(values))
+    return Scenario(name=name, values=MappingProxyType(values),
+                    written=MappingProxyType(written))
 
 
 # Overrides beyond the exclusive groups: the epoch gives the date and its time of day, so
 # setting it replaces both, and setting the date replaces the epoch.
 _REPLACES = {"orbit.epoch": ("atmosphere.date", "atmosphere.date_offset_days"),
-             "atmosphere.date": ("orbit.epoch",)}
+             "atmosphere.date": ("orbit.epoch",),
+             # B includes the drag coefficient: setting it replaces cx (and cd).
+             BC_KEY: ("vehicle.cx", "vehicle.cd")}
 
 
 def _checked(key: str, value: Any):
@@ -630,9 +689,18 @@ def _epoch_utc(value: Any):
     return t.astimezone(datetime.UTC)
 
 
-def _resolve_alternatives(flat: dict[str, Any]) -> None:
+def _resolve_alternatives(flat: dict[str, Any]) -> dict[str, Any]:
     """Replace the keys in the users' terms (``ALTERNATIVE_KEYS``) by the paper-terms keys they
-    give, in place, so that the rest of the validation and every model sees only the latter."""
+    give, in place, so that the rest of the validation and every model sees only the latter.
+
+    Returns the keys in the users' terms as given (checked; the epoch as ISO 8601 UTC)."""
+    written: dict[str, Any] = {}
+    if BC_KEY in flat:
+        for key in ("vehicle.cx", "vehicle.cd", "vehicle.area_m2", "vehicle.mass_kg",
+                    "vehicle.eps"):
+            if key in flat:
+                raise _both(BC_KEY, key, "B = m/(Cd S) gives the drag coefficient, area and "
+                            "mass together, and with rho1 the ballistic parameter eps")
     if "orbit.ha0_km" in flat:
         if "orbit.e0" in flat:
             raise _both("orbit.e0", "orbit.ha0_km", "the apogee altitude gives e0")
@@ -653,20 +721,23 @@ def _resolve_alternatives(flat: dict[str, Any]) -> None:
             raise ScenarioError(f"orbit.ha0_km = {ha0!r}: the apogee must not be below the "
                                 f"perigee ({perigee} = {flat[perigee]!r}{where})")
         flat["orbit.e0"] = (ra - rp) / (ra + rp)
+        written["orbit.ha0_km"] = ha0
     if "vehicle.cd" in flat:
         if "vehicle.cx" in flat:
             raise _both("vehicle.cx", "vehicle.cd", "both are the drag coefficient")
-        flat["vehicle.cx"] = _checked("vehicle.cd", flat.pop("vehicle.cd"))
+        flat["vehicle.cx"] = written["vehicle.cd"] = _checked("vehicle.cd", flat.pop("vehicle.cd"))
     if "orbit.epoch" in flat:
         for key in ("atmosphere.date", "atmosphere.date_offset_days"):
             if key in flat:
                 raise _both("orbit.epoch", key, "the epoch gives the date and time of day")
         t = _epoch_utc(flat.pop("orbit.epoch"))
         flat["atmosphere.date"] = t.date().isoformat()
-        # The time of day matters only to a flux history; a constant activity is the day's.
-        if flat.get("atmosphere.activity") == "history":
-            midnight = t.replace(hour=0, minute=0, second=0, microsecond=0)
-            flat["atmosphere.date_offset_days"] = (t - midnight).total_seconds() / 86400.0
+        # The time of day is kept in every scenario: a flux history starts there, and the
+        # start and end times printed are the epoch's (a constant activity is the day's).
+        midnight = t.replace(hour=0, minute=0, second=0, microsecond=0)
+        flat["atmosphere.date_offset_days"] = (t - midnight).total_seconds() / 86400.0
+        written["orbit.epoch"] = t.replace(tzinfo=None).isoformat() + "Z"
+    return written
 
 
 def _check_groups(values: dict[str, Any]) -> None:
@@ -680,17 +751,25 @@ def _check_groups(values: dict[str, Any]) -> None:
     # With the msis atmosphere NRLMSIS can give the density at r1.
     needed = set(EPS_FACTORS) - ({"vehicle.rho1_kg_m3"} if values["atmosphere.model"] == "msis"
                                  else set())
-    if "vehicle.eps" in values and factors:
+    msis = values["atmosphere.model"] == "msis"
+    if BC_KEY in values:  # B and rho1 (or NRLMSIS's density) give eps cx; the rest is refused
+        if "vehicle.rho1_kg_m3" not in values and not msis:
+            raise ScenarioError(f"{BC_KEY} = {values[BC_KEY]!r}: needs vehicle.rho1_kg_m3, the "
+                                "density at r1 (or atmosphere.model = 'msis', whose density "
+                                "at r1 is taken then)")
+        factors = []
+    elif "vehicle.eps" in values and factors:
         raise ScenarioError(
             f"vehicle.eps and {', '.join(factors)}: give either vehicle.eps or all of "
             "vehicle.rho1_kg_m3, vehicle.area_m2, vehicle.mass_kg"
         )
-    if "vehicle.eps" not in values and not needed <= set(factors):
-        msis = (" (with atmosphere.model = 'msis' vehicle.rho1_kg_m3 may be left out)"
-                if values["atmosphere.model"] == "msis" else "")
+    if BC_KEY not in values and "vehicle.eps" not in values and not needed <= set(factors):
+        hint = (" (with atmosphere.model = 'msis' vehicle.rho1_kg_m3 may be left out)"
+                if msis else "")
         raise ScenarioError(
-            "vehicle.eps: missing; give vehicle.eps or all of vehicle.rho1_kg_m3, "
-            "vehicle.area_m2, vehicle.mass_kg" + msis
+            "vehicle.eps: missing; give vehicle.eps, or all of vehicle.rho1_kg_m3, "
+            "vehicle.area_m2, vehicle.mass_kg, or vehicle.rho1_kg_m3 and vehicle.bc_kg_m2"
+            + hint
         )
     if not any(k in values for k in STOP_KEYS):
         raise ScenarioError(
@@ -765,8 +844,12 @@ def _check_activity(values: Mapping[str, Any]) -> None:
     if activity is not None and values["atmosphere.model"] != "msis":
         raise ScenarioError(f"atmosphere.activity = {activity!r}: needs atmosphere.model = "
                             f"'msis' (it is {values['atmosphere.model']!r})")
+    if "atmosphere.date_offset_days" in values and "atmosphere.date" not in values:
+        raise ScenarioError(f"atmosphere.date_offset_days = "
+                            f"{values['atmosphere.date_offset_days']!r}: needs atmosphere.date "
+                            "(the day it counts from) or orbit.epoch instead of both")
     if not history_activity(values):
-        for key in ("atmosphere.date_offset_days", "atmosphere.reference_offset_days",
+        for key in ("atmosphere.reference_offset_days",
                     "atmosphere.flux_exponent", "atmosphere.flux_curvature",
                     "atmosphere.geomagnetic"):
             if key in values:

@@ -2,6 +2,7 @@
 that point a user at the right key."""
 
 import argparse
+import datetime
 import json
 import re
 
@@ -250,5 +251,8 @@ def test_run_summary_gives_apogee_period_and_dates(capsys):
     assert ra == pytest.approx(rp * (1 + e) / (1 - e), rel=1e-6)  # to the printed digits
     assert (ha, a) == (pytest.approx(ra - R_E_KM, abs=2e-3), pytest.approx((ra + rp) / 2, rel=1e-6))
     assert period == pytest.approx(2 * math.pi * math.sqrt(a**3 / MU_KM3_S2) / 60, rel=1e-5)
-    days = float(re.search(r"duration .*\((\S+) days\)", out).group(1))
-    assert "on 2020-06-01 (UTC" in out and f"{days:.4f} days long" in out
+    hours = float(re.search(r"duration +(\S+) h", out).group(1))
+    start, end = re.search(r"start, end +(\S+)Z to (\S+)Z \(UTC\)", out).groups()
+    assert start == "2020-06-01T00:00:00"  # a date alone: 00:00 UT
+    span = datetime.datetime.fromisoformat(end) - datetime.datetime.fromisoformat(start)
+    assert span.total_seconds() == pytest.approx(hours * 3600.0, abs=0.5 + 5e-5 * 3600)

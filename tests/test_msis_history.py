@@ -375,7 +375,7 @@ def test_scenario_keys_validate():
         ({**base, "atmosphere.f107a": 150.0}, "atmosphere.f107a = 150.0: with atmosphere.activity"),
         ({**base, "atmosphere.date": sw.end_date.isoformat()},
          f"covers {sw.first_date} to {sw.end_date - datetime.timedelta(days=1)}"),
-        ({"atmosphere.model": "msis", "atmosphere.date_offset_days": 1.0}, "only with"),
+        ({"atmosphere.model": "msis", "atmosphere.date_offset_days": 1.0}, "needs atmosphere.date"),
         ({**base, "atmosphere.activity": "daily"}, "must be one of 'constant', 'history'"),
         ({**base, "atmosphere.date_offset_days": -1.0}, "must be in"),
         ({"atmosphere.model": "msis", "atmosphere.geomagnetic": "history"}, "only with"),

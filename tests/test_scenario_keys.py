@@ -11,7 +11,7 @@ import pytest
 
 import satdrag_jax as sd
 from satdrag_jax.constants import R_E_KM
-from satdrag_jax.runner import restructure
+from satdrag_jax.runner import MODELS, restructure
 from satdrag_jax.scenario import build_scenario, key_lines, key_unit
 
 HP0, HA0 = 250.0, 1800.0
@@ -209,11 +209,11 @@ def test_epoch_gives_the_date_and_time_of_day(tmp_path, epoch_line):
     assert sc.values == paper.values
 
 
-def test_epoch_without_history_gives_the_day(tmp_path):
+def test_epoch_without_history_keeps_the_time_of_day(tmp_path):
     text = _history("epoch = 2020-06-01T18:30:00Z").replace('activity = "history"\n', "")
     sc = sd.load_scenario(_write(tmp_path, text))
     assert sc["atmosphere.date"] == "2020-06-01"
-    assert "atmosphere.date_offset_days" not in sc.values
+    assert sc["atmosphere.date_offset_days"] == 18.5 / 24.0
     # Across midnight UTC: the day is the UTC one.
     late = sd.load_scenario(_write(tmp_path, text.replace(
         "2020-06-01T18:30:00Z", "2020-06-01T23:30:00-03:00")))
@@ -286,3 +286,118 @@ def test_a_toml_date_is_a_date(tmp_path):
     msg = str(err.value)
     assert "datetime.datetime" not in msg and "orbit.epoch" in msg
     assert "atmosphere.date = 2020-06-01T12:00:00+00:00" in msg
+
+
+def test_the_time_of_day_leaves_a_scenario_without_a_flux_history_alone():
+    """The epoch's time of day is kept beside the date, and a constant atmosphere runs as it
+    does with the date alone or with no date."""
+    base = _paper1(**{"orbit.e0": 0.2})
+    dated = base.replace(**{"orbit.epoch": "2020-06-01T18:30:15Z"})
+    assert dated["atmosphere.date_offset_days"] == pytest.approx(
+        (18 * 3600 + 30 * 60 + 15) / 86400.0, rel=1e-15)
+    day = base.replace(**{"atmosphere.date": "2020-06-01"})
+    runs = [sd.run(sc, model="averaged").to_dict() for sc in (base, day, dated)]
+    assert runs[0]["t_hours"] > 0.0 and runs[0] == runs[1] == runs[2]
+
+
+def test_date_offset_needs_a_date():
+    with pytest.raises(sd.ScenarioError) as err:
+        _paper1(**{"orbit.e0": 0.2, "atmosphere.date_offset_days": 0.5})
+    msg = str(err.value)
+    assert "\n" not in msg and "atmosphere.date_offset_days = 0.5" in msg
+    assert "atmosphere.date" in msg and "orbit.epoch" in msg
+
+
+# --- a vehicle and orbit in the users' terms, in every model --------------------------------
+
+RHO1, AREA, MASS, CD, R1 = 2.0e-10, 4.0, 800.0, 2.2, R_E_KM + HP0
+_USERS = f"""
+[orbit]
+hp0_km = {HP0}
+ha0_km = {HA0}
+epoch = 2020-06-01T18:30:15Z
+[atmosphere]
+r1_km = {R1}
+H_km = 40.0
+[vehicle]
+rho1_kg_m3 = {RHO1}
+VEHICLE
+[stop]
+e = 0.05
+"""
+_CD_AREA_MASS = f"cd = {CD}\narea_m2 = {AREA}\nmass_kg = {MASS}"
+
+
+def _paper_terms():
+    """The scenario of ``_USERS`` as the paper gives it: e0, p0, cx, eps and the date."""
+    e0 = _e0(HP0, HA0)
+    return build_scenario("paper", {
+        "orbit": {"e0": e0, "p0_km": R1 * (1.0 + e0)},
+        "atmosphere": {"r1_km": R1, "H_km": 40.0, "date": "2020-06-01",
+                       "date_offset_days": (18 * 3600 + 30 * 60 + 15) / 86400.0},
+        "vehicle": {"cx": CD, "eps": RHO1 * R1 * 1e3 * AREA / (2.0 * MASS)},  # eq. (1.4)
+        "stop": {"e": 0.05}}, {})
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("vehicle", [_CD_AREA_MASS, f"bc_kg_m2 = {MASS / (CD * AREA)!r}"],
+                         ids=["cd-area-mass", "bc"])
+def test_users_terms_run_as_the_paper_terms_in_every_model(tmp_path, model, vehicle):
+    mine = sd.load_scenario(_write(tmp_path, _USERS.replace("VEHICLE", vehicle)))
+    a, b = sd.run(_paper_terms(), model=model), sd.run(mine, model=model)
+    assert int(a.status) == int(b.status) == 0 and a.t_hours > 100.0  # stopped at stop.e
+    # The same run to round-off: e0, p0 and eps are computed in another order.
+    assert math.isclose(b.t_hours, a.t_hours, rel_tol=1e-9)
+    assert math.isclose(b.rp_km, a.rp_km, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("extra, other", [
+    ("cd = 2.2", "vehicle.cd"), ("cx = 2.2", "vehicle.cx"), ("eps = 1e-3", "vehicle.eps"),
+    ("area_m2 = 4.0", "vehicle.area_m2"), ("mass_kg = 800.0", "vehicle.mass_kg"),
+])
+def test_ballistic_coefficient_with_what_it_includes_is_refused(tmp_path, extra, other):
+    text = _USERS.replace("VEHICLE", f"bc_kg_m2 = 90.0\n{extra}")
+    with pytest.raises(sd.ScenarioError) as err:
+        sd.load_scenario(_write(tmp_path, text))
+    msg = str(err.value)
+    assert "\n" not in msg and "vehicle.bc_kg_m2" in msg and other in msg and "both" in msg
+
+
+def test_ballistic_coefficient_needs_a_density_and_a_positive_value(tmp_path):
+    text = _USERS.replace("VEHICLE", "bc_kg_m2 = 90.0").replace(f"rho1_kg_m3 = {RHO1}\n", "")
+    with pytest.raises(sd.ScenarioError, match=r"vehicle.bc_kg_m2 = 90.0: needs vehicle.rho1"):
+        sd.load_scenario(_write(tmp_path, text))
+    with pytest.raises(sd.ScenarioError, match=r"vehicle.bc_kg_m2 = 0.0: must be in \(0.0, inf\)"):
+        sd.load_scenario(_write(tmp_path, _USERS.replace("VEHICLE", "bc_kg_m2 = 0.0")))
+    assert key_unit("vehicle.bc_kg_m2") == "kg/m^2"
+
+
+def test_ballistic_coefficient_overrides_replace_the_vehicle(tmp_path):
+    by_factors = sd.load_scenario(_write(tmp_path, _USERS.replace("VEHICLE", _CD_AREA_MASS)))
+    by_bc = by_factors.replace(**{"vehicle.bc_kg_m2": 90.0})
+    assert by_bc["vehicle.bc_kg_m2"] == 90.0 and by_bc["vehicle.cx"] == 1.0
+    for key in ("vehicle.area_m2", "vehicle.mass_kg", "vehicle.eps"):
+        assert key not in by_bc.values
+    # another override keeps B and the cx it implies; giving eps replaces B
+    assert by_bc.replace(**{"atmosphere.H_km": 30.0})["vehicle.bc_kg_m2"] == 90.0
+    assert "vehicle.bc_kg_m2" not in by_bc.replace(**{"vehicle.eps": 1e-3}).values
+    with pytest.raises(sd.ScenarioError, match="vehicle.bc_kg_m2 and vehicle.cx"):
+        by_bc.replace(**{"vehicle.cx": 2.0})
+    # written as TOML and read back: the same scenario
+    assert sd.load_scenario(_write(tmp_path, by_bc.to_toml())).values == by_bc.values
+
+
+def test_a_scenario_keeps_the_keys_as_written(tmp_path):
+    sc = sd.load_scenario(_write(tmp_path, _USERS.replace("VEHICLE", _CD_AREA_MASS)))
+    assert dict(sc.written) == {"orbit.ha0_km": HA0, "vehicle.cd": CD,
+                                "orbit.epoch": "2020-06-01T18:30:15Z"}
+    text = sc.to_toml()
+    keys = {line.split(" = ")[0] for line in text.splitlines() if " = " in line}
+    assert {"hp0_km", "ha0_km", "epoch", "cd", "area_m2", "mass_kg", "rho1_kg_m3"} <= keys
+    assert not {"e0", "cx", "date", "date_offset_days", "eps"} & keys
+    assert sd.load_scenario(_write(tmp_path, text)).values == sc.values
+    # an override leaves a key as written where it leaves what that key is read with
+    assert dict(sc.replace(**{"atmosphere.H_km": 30.0}).written) == dict(sc.written)
+    moved = sc.replace(**{"orbit.hp0_km": 300.0})
+    assert "orbit.ha0_km" not in moved.written and "e0 = " in moved.to_toml()
+    assert sd.load_scenario(_write(tmp_path, moved.to_toml())).values == moved.values
