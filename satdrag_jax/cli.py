@@ -164,35 +164,62 @@ def _method(config) -> str:
 
 
 def _start_utc(sc):
-    """The run's start where the scenario has a date: ``datetime64[s]`` UTC where it also gives
-    the time of day (``atmosphere.date_offset_days``), ``datetime64[D]`` (the day) otherwise,
-    ``None`` without a date."""
+    """The run's start, ``datetime64[s]`` UTC, where the scenario has a date (``orbit.epoch``
+    or ``atmosphere.date``): ``atmosphere.date_offset_days`` after 00:00 UT of the date (the
+    epoch's time of day; 0 for a date alone), ``None`` without a date."""
     import numpy as np
 
     date = sc.get("atmosphere.date")
     if date is None:
         return None
-    offset = sc.get("atmosphere.date_offset_days")
-    if offset is None:
-        return np.datetime64(str(date), "D")
-    return np.datetime64(str(date), "s") + np.timedelta64(round(float(offset) * 86400.0), "s")
+    offset = float(sc.get("atmosphere.date_offset_days", 0.0))
+    return np.datetime64(str(date), "s") + np.timedelta64(round(offset * 86400.0), "s")
+
+
+def _end_utc(start_utc, t_hours):
+    """The instant ``t_hours`` after ``start_utc`` (to the second), or None without a start or
+    a finite duration."""
+    import numpy as np
+
+    if start_utc is None or not math.isfinite(t_hours):
+        return None
+    return start_utc + np.timedelta64(round(t_hours * 3600.0), "s")
+
+
+def _utc(t) -> str | None:
+    """``datetime64`` as ISO 8601 UTC text (``...Z``), None as None."""
+    return None if t is None else f"{t}Z"
+
+
+def _compiling_text(model) -> str:
+    return f"satdrag: compiling the {model} model (first run; cached afterwards)..."
+
+
+@contextlib.contextmanager
+def _compiling(model):
+    """On a terminal, one line on stderr while the first compiled call of ``model`` runs (a
+    compilation of 30-60 s otherwise shows nothing), erased after it. Nothing where stderr is
+    not a terminal (a log, a test)."""
+    stream = sys.stderr
+    if not stream.isatty():
+        yield
+        return
+    stream.write(_compiling_text(model))
+    stream.flush()
+    try:
+        yield
+    finally:
+        stream.write("\r\033[K")  # back to the line's start, and erase it
+        stream.flush()
 
 
 def _summary(name, model, config, result, wall, start_utc=None):
-    import numpy as np
-
     d = result.to_dict()
     a = d["p_km"] / (1.0 - d["e"] ** 2)  # the end state's semi-major axis and apogee
     ra = a * (1.0 + d["e"])
     period_min = 2.0 * math.pi * math.sqrt(a**3 / MU_KM3_S2) / 60.0
-    when = []
-    if start_utc is not None and math.isfinite(d["t_hours"]):
-        if start_utc.dtype == np.dtype("datetime64[D]"):  # the day only: no end instant
-            when = [(f"  start        on {start_utc} (UTC; a time of day is kept only with a "
-                     f"flux history), {d['t_hours'] / 24.0:.4f} days long")]
-        else:
-            end = start_utc + np.timedelta64(round(d["t_hours"] * 3600.0), "s")
-            when = [f"  start, end   {start_utc}Z to {end}Z (UTC)"]
+    end = _end_utc(start_utc, d["t_hours"])
+    when = [] if end is None else [f"  start, end   {start_utc}Z to {end}Z (UTC)"]
     lines = [
         f"{name}: model {model}{_method(config) if model == 'exact' else ''}: {d['status']}",
         ("  revolutions  n/a (closed forms)" if not math.isfinite(d["revolutions"])
@@ -236,7 +263,8 @@ def _cmd_run(args):
     if warning is not None:
         print(f"satdrag: warning: {warning}", file=sys.stderr)
     t0 = time.perf_counter()
-    result = run(sc, model=args.model)
+    with _compiling(args.model):
+        result = run(sc, model=args.model)
     wall = time.perf_counter() - t0
     if not bool(result.in_validity) and result.status_name != "invalid":
         print(f"satdrag: warning: model {args.model} used outside its validity: lambda p = "
@@ -244,6 +272,10 @@ def _cmd_run(args):
               file=sys.stderr)
     if args.json:
         out = {"scenario": sc.name, "model": args.model, **result.to_dict(), "wall_s": wall}
+        start = _start_utc(sc)
+        if start is not None:
+            out["start_utc"] = _utc(start)
+            out["end_utc"] = _utc(_end_utc(start, out["t_hours"]))
         if warning is not None:
             out["warning"] = warning
         print(_json(out))
@@ -265,23 +297,31 @@ def _cmd_compare(args):
             rows.append({"model": model, "covered": False, "reason": why})
             continue
         t0 = time.perf_counter()
-        run(sc, model=model)  # compiles (or loads from the cache)
+        with _compiling(model):
+            run(sc, model=model)  # compiles (or loads from the cache)
         t1 = time.perf_counter()
         r = run(sc, model=model)
         t2 = time.perf_counter()
         rows.append({"model": model, "covered": True, **r.to_dict(),
                      "first_call_s": t1 - t0, "run_s": t2 - t1})
     ref = rows[0]
+    start = _start_utc(sc)
     for row in rows:
         if row["covered"]:
             row["dt_rel"] = row["t_hours"] / ref["t_hours"] - 1.0
             row["ddrp_km"] = row["drp_km"] - ref["drp_km"]
+            if start is not None:
+                row["end_utc"] = _utc(_end_utc(start, row["t_hours"]))
     if args.json:
-        print(_json({"scenario": sc.name, "models": rows}))
+        dated = {} if start is None else {"start_utc": _utc(start)}
+        print(_json({"scenario": sc.name, **dated, "models": rows}))
         return 0
     print(f"{sc.name}: every model against exact (run time after compilation)")
+    if start is not None:
+        print(f"start {start}Z (UTC)")
+    end_head = "" if start is None else f" {'end (UTC)':>20s}"
     head = (f"{'model':9s} {'status':9s} {'duration h':>12s} {'perigee chg km':>15s} {'e':>9s} "
-            f"{'revs':>9s} {'run ms':>9s} {'rel dt vs exact':>15s} {'d(drp) km':>10s}")
+            f"{'revs':>9s} {'run ms':>9s} {'rel dt vs exact':>15s} {'d(drp) km':>10s}{end_head}")
     print(head)
     print("-" * len(head))
     warnings = []
@@ -290,9 +330,10 @@ def _cmd_compare(args):
             print(f"{row['model']:9s} not covered: {row['reason']}")
             continue
         revs = "-" if math.isnan(row["revolutions"]) else f"{row['revolutions']:.2f}"
+        end = "" if start is None else f" {row['end_utc'] or '-':>20s}"
         print(f"{row['model']:9s} {row['status']:9s} {row['t_hours']:12.4f} {row['drp_km']:15.4f} "
               f"{row['e']:9.6f} {revs:>9s} {row['run_s'] * 1e3:9.2f} {row['dt_rel']:+15.3e} "
-              f"{row['ddrp_km']:+10.4f}")
+              f"{row['ddrp_km']:+10.4f}{end}")
         if not row["in_validity"]:
             warnings.append(f"warning: model {row['model']} used outside its validity "
                             f"(lambda p = {row['lambda_p_min']:.1f})")
@@ -449,6 +490,9 @@ def _study_report(kind, sc, args, df, wall):
            "members_per_s": len(df) / wall if wall > 0 else None, "out": args.out}
     if kind == "montecarlo":
         rep["seed"] = args.seed
+    start = _start_utc(sc)
+    if start is not None:
+        rep["start_utc"] = _utc(start)
     if rep.get("n_outside_validity"):
         print(f"satdrag: warning: model {args.model} used outside its validity for "
               f"{rep['n_outside_validity']} of {rep['n_ok']} ok members (column in_validity)",
@@ -458,6 +502,8 @@ def _study_report(kind, sc, args, df, wall):
         return
     print(f"{sc.name}: {kind} of {rep['n']} members, model {args.model}: {rep['n_ok']} ok "
           f"({', '.join(f'{k} {v}' for k, v in rep['status_counts'].items())})")
+    if start is not None:  # the members' durations count from it
+        print(f"  {'start':15s} {rep['start_utc']} (UTC)")
     # the duration in hours (the column) and in days (the plot's unit), every figure with its unit
     for col, label, unit, scale in (("t_hours", "duration", "h", 1.0),
                                     ("t_hours", "", "days", 1.0 / 24.0),
@@ -506,6 +552,8 @@ def _run_study(kind, args):
     warnings.showwarning = warn
     t0 = time.perf_counter()
     try:
+        if sys.stderr.isatty():  # a whole line: the progress bar draws below it, at 0 until then
+            print(_compiling_text(args.model), file=sys.stderr, flush=True)
         if kind == "sweep":
             df = studies.sweep(sc, grid, model=args.model, out=args.out, chunk_size=args.chunk,
                                resume=args.resume)

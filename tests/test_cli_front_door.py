@@ -3,8 +3,10 @@ that point a user at the right key."""
 
 import argparse
 import datetime
+import io
 import json
 import re
+import sys
 
 import pytest
 
@@ -224,8 +226,10 @@ def test_monte_carlo_summary_gives_every_figure_its_unit_and_days(capsys):
     import re
 
     assert main(["montecarlo", "paper-1", "--model", "averaged", "--n", "16",
-                 "--dist", "atmosphere.H_km=normal(20,2)"]) == 0
+                 "--dist", "atmosphere.H_km=normal(20,2)",
+                 "--set", "orbit.epoch=2020-06-01T18:30:15Z"]) == 0
     out = capsys.readouterr().out
+    assert "\n  start           2020-06-01T18:30:15Z (UTC)\n" in out
     stats = [line for line in out.splitlines() if " mean " in line]
     assert len(stats) == 3
     for line in stats:  # mean, std and the percentiles each followed by the line's unit
@@ -256,3 +260,108 @@ def test_run_summary_gives_apogee_period_and_dates(capsys):
     assert start == "2020-06-01T00:00:00"  # a date alone: 00:00 UT
     span = datetime.datetime.fromisoformat(end) - datetime.datetime.fromisoformat(start)
     assert span.total_seconds() == pytest.approx(hours * 3600.0, abs=0.5 + 5e-5 * 3600)
+
+
+_MINE = """
+[orbit]
+hp0_km = 250.0
+ha0_km = 1800.0
+epoch = 2020-06-01T18:30:15Z
+[atmosphere]
+r1_km = 6628.137
+H_km = 40.0
+[vehicle]
+VEHICLE
+rho1_kg_m3 = 2e-10
+[stop]
+e = 0.05
+"""
+
+
+@pytest.mark.parametrize("vehicle, written", [
+    ("cd = 2.2\narea_m2 = 4.0\nmass_kg = 800.0", {"cd", "area_m2", "mass_kg"}),
+    ("bc_kg_m2 = 90.0", {"bc_kg_m2"}),
+])
+def test_show_of_a_file_prints_the_keys_as_written(vehicle, written, tmp_path, capsys):
+    path = tmp_path / "mine.toml"
+    path.write_text(_MINE.replace("VEHICLE", vehicle))
+    assert main(["show", str(path)]) == 0
+    text = capsys.readouterr().out
+    keys = {}
+    for line in text.splitlines():
+        if " = " in line and not line.startswith("name"):
+            key, _, rest = line.partition(" = ")
+            assert re.search(r" # .+ \[[^\]]+\]$", line), line  # its doc and unit
+            keys[key] = rest
+    assert {"hp0_km", "ha0_km", "epoch", "rho1_kg_m3"} | written <= set(keys)
+    assert not {"e0", "cx", "date", "date_offset_days", "eps"} & set(keys)
+    assert keys["epoch"].startswith('"2020-06-01T18:30:15Z"') and "[ISO 8601 UTC]" in keys["epoch"]
+    shown = tmp_path / "shown.toml"
+    shown.write_text(text)
+    assert (_run_json(capsys, ["run", str(shown), "--model", "analytic", "--json"])
+            == _run_json(capsys, ["run", str(path), "--model", "analytic", "--json"]))
+
+
+def test_run_gives_the_epoch_time_of_day_without_a_flux_history(tmp_path, capsys):
+    path = tmp_path / "mine.toml"
+    path.write_text(_MINE.replace("VEHICLE", "bc_kg_m2 = 90.0"))
+    out = _run_json(capsys, ["run", str(path), "--model", "analytic", "--json"])
+    assert out["start_utc"] == "2020-06-01T18:30:15Z"
+    end = datetime.datetime.fromisoformat(out["end_utc"][:-1])
+    want = datetime.datetime(2020, 6, 1, 18, 30, 15) + datetime.timedelta(hours=out["t_hours"])
+    assert abs((end - want).total_seconds()) <= 0.5
+    assert main(["run", str(path), "--model", "analytic"]) == 0
+    assert f"start, end   2020-06-01T18:30:15Z to {out['end_utc']} (UTC)" in capsys.readouterr().out
+
+
+def test_compare_gives_the_start_and_each_model_s_end(monkeypatch, capsys):
+    from satdrag_jax import cli
+
+    class Fake:
+        def __init__(self, model):
+            self.hours = {"exact": 10.0, "averaged": 10.5}.get(model, 11.0)
+
+        def to_dict(self):
+            return {"status": "stopped", "t_hours": self.hours, "drp_km": -1.0, "e": 0.1,
+                    "revolutions": 3.0, "in_validity": True, "lambda_p_min": 100.0}
+
+    monkeypatch.setattr(cli, "run", lambda sc, model: Fake(model))
+    argv = ["compare", "paper-1", "--set", "orbit.epoch=2020-06-01T18:30:15Z"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "start 2020-06-01T18:30:15Z (UTC)" in out and "end (UTC)" in out
+    assert re.search(r"\nexact .* 2020-06-02T04:30:15Z\n", out)
+    assert re.search(r"\naveraged .* 2020-06-02T05:00:15Z\n", out)
+    assert main(argv + ["--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["start_utc"] == "2020-06-01T18:30:15Z"
+    assert [r["end_utc"] for r in rep["models"][:2]] == ["2020-06-02T04:30:15Z",
+                                                        "2020-06-02T05:00:15Z"]
+    assert main(["compare", "paper-1"]) == 0  # no date: no start, no end column
+    out = capsys.readouterr().out
+    assert "start" not in out and "UTC" not in out
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "paper-1", "--model", "averaged"],
+    ["montecarlo", "paper-1", "--model", "averaged", "--n", "4",
+     "--dist", "atmosphere.H_km=normal(20,2)"],
+])
+def test_a_terminal_is_told_of_the_compilation(argv, monkeypatch, capsys):
+    line = "satdrag: compiling the averaged model (first run; cached afterwards)..."
+    assert main(argv) == 0
+    assert "compiling" not in capsys.readouterr().err  # not a terminal: not a word
+    term = _Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    assert main(argv) == 0
+    err = term.getvalue()
+    assert err.count(line) == 1
+    if argv[0] == "run":  # erased once the run is over
+        assert err.startswith(line + "\r\033[K")
+    else:  # a line of its own above the progress bar
+        assert err.startswith(line + "\n")
