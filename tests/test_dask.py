@@ -37,8 +37,14 @@ CHUNK = 4
 
 @pytest.fixture(scope="module")
 def client():
+    import jax
+
+    # As many devices in each worker as in this process, whatever XLA_FLAGS an earlier test
+    # left in the environment (the command line sets it in process): the same batch shape per
+    # device, the same bits.
+    flags = f"--xla_force_host_platform_device_count={len(jax.local_devices())}"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as local, \
+                                  dashboard_address=None, env={"XLA_FLAGS": flags}) as local, \
             distributed.Client(local) as c:
         yield c
 
