@@ -10,6 +10,9 @@ from ..atmosphere.laws import FactorHistory
 from ..estimation.decay import DecayFit
 from ..estimation.density_history import DensityHistory, f107_81d
 
+_TITLE_CHARS = 90
+"""Longest line of a fit plot's title, in characters (fontsize 9 across 8 inches)."""
+
 
 def plot_fit(result: DecayFit, path: str) -> None:
     """Observed against fitted decay: eccentricity and perigee height against time (PNG).
@@ -52,9 +55,17 @@ def plot_fit(result: DecayFit, path: str) -> None:
                     label="prediction")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    text = ", ".join(f"{k.split('.')[-1]} = {v:.4g} ± {result.stderr[k]:.2g}"
-                     for k, v in result.params.items())
-    title = f"{obs.source}: {text}"
+    # One line per ~90 characters: a figure 8 inches wide at fontsize 9 holds no more, and a
+    # fit of three or more parameters would otherwise run past both edges.
+    lines = [f"{obs.source}:"]
+    for k, v in result.params.items():
+        part = f"{k.split('.')[-1]} = {v:.4g} ± {result.stderr[k]:.2g}"
+        if len(lines[-1]) + len(part) + 2 > _TITLE_CHARS:
+            lines[-1] += ","
+            lines.append(part)
+        else:
+            lines[-1] += (" " if lines[-1].endswith(":") else ", ") + part
+    title = "\n".join(lines)
     if result.predicted_reentry_utc:
         title += f"\nre-entry (perigee {result.scenario['stop.perigee_altitude_km']:g} km) "
         title += f"{result.predicted_reentry_utc} ± {result.reentry_stderr_days:.0f} d"
