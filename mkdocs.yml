@@ -115,6 +115,7 @@ nav:
       - notebooks/03_fit_scale_height.ipynb
       - notebooks/04_attitude_resonance.ipynb
       - notebooks/05_real_atmosphere.ipynb
+      - notebooks/06_your_own_satellite.ipynb
   - API reference:
       - api/index.md
       - Scenario and parameters: api/scenario.md

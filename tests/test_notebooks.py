@@ -25,6 +25,7 @@ NOTEBOOKS = (
     "03_fit_scale_height",
     "04_attitude_resonance",
     "05_real_atmosphere",
+    "06_your_own_satellite",
 )
 #: Seconds a single cell may take: the longest is the first fit of notebook 03, which compiles
 #: the Levenberg-Marquardt solver with the laplace model's forward-mode Jacobian.
@@ -50,9 +51,10 @@ def test_committed_notebook_has_outputs_and_no_errors(name):
     assert first.startswith("sizes: full"), first
 
 
-#: The notebooks that read the shared data (the Kosmos 482 TLEs; 05 the space weather too).
+#: The notebooks that read the shared data (the Kosmos 482 TLEs; 05 and 06 the space weather).
 SHARED_MARKS = {"03_fit_scale_height": [needs_kosmos_tle],
-                "05_real_atmosphere": [needs_kosmos_tle, needs_space_weather, pytest.mark.slow]}
+                "05_real_atmosphere": [needs_kosmos_tle, needs_space_weather, pytest.mark.slow],
+                "06_your_own_satellite": [needs_space_weather, pytest.mark.slow]}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=SHARED_MARKS.get(n, [])) for n in NOTEBOOKS])
