@@ -14,6 +14,10 @@ Space weather: the session reads the shared ``SW-All.csv`` beside the repository
 whatever the user has. Where it is absent, the variable is removed and the user cache is
 pointed at an empty folder: a test that needs the file and is not marked so fails with the
 lookup's error instead of reading some other file.
+
+Nightly tier: tests marked ``nightly`` (the full-size notebook runs) are skipped unless the
+marker expression names them (``pytest -m nightly``) or ``SATDRAG_NIGHTLY=1`` is set, so that
+neither the full suite nor ``-m "not slow"`` pays their minutes.
 """
 
 import atexit
@@ -22,6 +26,7 @@ import shutil
 import tempfile
 
 import jax
+import pytest
 from _shared_data import SPACE_WEATHER
 
 jax.config.update("jax_enable_x64", True)
@@ -43,3 +48,12 @@ if os.environ.get("SATDRAG_TEST_CACHE", "").lower() != "off":
     os.environ["SATDRAG_CACHE_DIR"] = _cache  # read by the command line, in and out of process
 else:
     os.environ["SATDRAG_CACHE_DIR"] = "off"
+
+
+def pytest_collection_modifyitems(config, items):
+    if "nightly" in (config.getoption("markexpr") or "") or os.environ.get("SATDRAG_NIGHTLY") == "1":
+        return
+    skip = pytest.mark.skip(reason="nightly: run with `pytest -m nightly` or SATDRAG_NIGHTLY=1")
+    for item in items:
+        if item.get_closest_marker("nightly") is not None:
+            item.add_marker(skip)
