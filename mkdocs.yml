@@ -108,6 +108,7 @@ nav:
       - Fit speed: benchmarks/results/fit_speed.md
       - Re-entry hindcasts: benchmarks/results/reentry_hindcast.md
       - Monte Carlo speed: benchmarks/results/study_speed.md
+      - Monte Carlo on Dask: benchmarks/results/dask_study.md
   - Dependencies: dependencies.md
   - Notebooks:
       - notebooks/01_reproduce_the_paper.ipynb

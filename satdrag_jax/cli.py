@@ -843,8 +843,10 @@ def _dask_client(args):
     local = None
     try:
         if args.workers is not None:
+            # Workers import the package as they start, not at their first chunk.
             local = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
-                                             processes=True, silence_logs=logging.ERROR)
+                                             processes=True, silence_logs=logging.ERROR,
+                                             preload=["satdrag_jax.studies.cluster"])
             client = distributed.Client(local)
         else:
             client = distributed.Client(args.scheduler, timeout=SCHEDULER_TIMEOUT_S)

@@ -20,12 +20,13 @@ import pytest
 
 import satdrag_jax as sd
 from satdrag_jax import cli
-from satdrag_jax.scenario import ScenarioError
+from satdrag_jax.scenario import ScenarioError, load_scenario
 
 distributed = pytest.importorskip("distributed", reason="the dask extra (distributed) is needed")
 cloudpickle = pytest.importorskip("cloudpickle")
 
 import _dask_helpers
+from _shared_data import needs_space_weather
 
 cloudpickle.register_pickle_by_value(_dask_helpers)  # the workers cannot import tests/
 
@@ -42,9 +43,11 @@ def client():
     # As many devices in each worker as in this process, whatever XLA_FLAGS an earlier test
     # left in the environment (the command line sets it in process): the same batch shape per
     # device, the same bits.
-    flags = f"--xla_force_host_platform_device_count={len(jax.local_devices())}"
+    # No space-weather file of their own either: a dated NRLMSIS study must pass the client's.
+    env = {"XLA_FLAGS": f"--xla_force_host_platform_device_count={len(jax.local_devices())}",
+           "SATDRAG_SPACE_WEATHER": "/nonexistent/SW-All.csv"}
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, env={"XLA_FLAGS": flags}) as local, \
+                                  dashboard_address=":0", env=env) as local, \
             distributed.Client(local) as c:
         yield c
 
@@ -143,6 +146,17 @@ def test_a_killed_worker_loses_nothing(client, tmp_path):
     ref = _mc(20 * CHUNK, seed=3, client=False, out=tmp_path / "ref.csv")
     _same(ref, df)
     assert (tmp_path / "mc.csv").read_bytes() == (tmp_path / "ref.csv").read_bytes()
+
+
+@needs_space_weather
+@pytest.mark.slow
+def test_workers_read_the_clients_space_weather_file(client):
+    sc = load_scenario("paper-1-msis", **{"atmosphere.date": "2003-10-29"})
+    dists = {"orbit.e0": "uniform(0.38,0.4)"}
+    ref = sd.monte_carlo(sc, dists, n=8, chunk_size=4, progress=False, client=False)
+    df = sd.monte_carlo(sc, dists, n=8, chunk_size=4, progress=False, client=client)
+    _same(ref, df)
+    assert (df["status"] == "stopped").all()
 
 
 def test_devices_are_refused_with_a_client(client):
