@@ -290,9 +290,15 @@ def restructure(scenario: Scenario, keys: Sequence[str]) -> Scenario:
         if key in EPS_FACTORS and key not in v:
             missing = [k for k in EPS_FACTORS if k not in keys]
             if missing:
+                given = "vehicle.bc_kg_m2" if "vehicle.bc_kg_m2" in v else "vehicle.eps"
+                # NRLMSIS gives the density itself; the other laws need it at r1.
+                factors = ("vehicle.area_m2", "vehicle.mass_kg")
+                if v.get("atmosphere.model") != "msis":
+                    factors = ("vehicle.rho1_kg_m3", *factors)
                 raise ScenarioError(
-                    f"{key}: the scenario gives vehicle.eps; to vary {key} give all of "
-                    + ", ".join(EPS_FACTORS)
+                    f"{key}: the scenario gives {given}, not the vehicle's area and mass; to "
+                    f"vary {key} write the vehicle as vehicle.cd, " + ", ".join(factors)
+                    + (f" (or vary {given} itself)" if given == "vehicle.bc_kg_m2" else "")
                 )
     return scenario
 

@@ -387,6 +387,21 @@ def test_ballistic_coefficient_overrides_replace_the_vehicle(tmp_path):
     assert sd.load_scenario(_write(tmp_path, by_bc.to_toml())).values == by_bc.values
 
 
+@pytest.mark.parametrize("vehicle, given", [("bc_kg_m2 = 90.0", "vehicle.bc_kg_m2"),
+                                             ("eps = 1e-3", "vehicle.eps")])
+def test_varying_area_of_a_vehicle_given_otherwise_says_how(tmp_path, vehicle, given):
+    text = _USERS.replace("VEHICLE", vehicle)
+    if given == "vehicle.eps":  # eps is the density with the vehicle: no rho1 beside it
+        text = text.replace(f"rho1_kg_m3 = {RHO1}\n", "")
+    sc = sd.load_scenario(_write(tmp_path, text))
+    with pytest.raises(sd.ScenarioError) as err:
+        sd.monte_carlo(sc, {"vehicle.area_m2": "normal(4,0.1)"}, n=2, progress=False)
+    msg = str(err.value)
+    assert "\n" not in msg and f"the scenario gives {given}, not the vehicle's area" in msg
+    assert "vehicle.cd, vehicle.rho1_kg_m3, vehicle.area_m2, vehicle.mass_kg" in msg
+    assert ("vary vehicle.bc_kg_m2 itself" in msg) == (given == "vehicle.bc_kg_m2")
+
+
 def test_a_scenario_keeps_the_keys_as_written(tmp_path):
     sc = sd.load_scenario(_write(tmp_path, _USERS.replace("VEHICLE", _CD_AREA_MASS)))
     assert dict(sc.written) == {"orbit.ha0_km": HA0, "vehicle.cd": CD,
