@@ -840,13 +840,20 @@ def _dask_client(args):
     from .studies.cluster import dashboard, import_distributed
 
     distributed = import_distributed()
+    # The command reports what matters in one line; distributed's own log of a lost
+    # connection (a traceback per attempt) would bury it.
+    for name in ["distributed", *logging.root.manager.loggerDict]:
+        if name.split(".")[0] == "distributed":  # its loggers have levels of their own
+            logging.getLogger(name).setLevel(logging.CRITICAL)
     local = None
     try:
         if args.workers is not None:
-            # Workers import the package as they start, not at their first chunk.
-            local = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
-                                             processes=True, silence_logs=logging.ERROR,
-                                             preload=["satdrag_jax.studies.cluster"])
+            with warnings.catch_warnings():  # "Port 8787 is already in use": another is taken
+                warnings.filterwarnings("ignore", message="Port .* is already in use")
+                # Workers import the package as they start, not at their first chunk.
+                local = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                                                 processes=True, silence_logs=logging.CRITICAL,
+                                                 preload=["satdrag_jax.studies.cluster"])
             client = distributed.Client(local)
         else:
             client = distributed.Client(args.scheduler, timeout=SCHEDULER_TIMEOUT_S)
@@ -859,7 +866,8 @@ def _dask_client(args):
     n = len(client.scheduler_info().get("workers", {}))
     link = dashboard(client)
     print(f"satdrag: Dask cluster, {n} worker{'' if n == 1 else 's'} now"
-          + (f"; dashboard {link}" if link else ""), file=sys.stderr)
+          + (f"; dashboard {link}" if link else "")
+          + ("; the study waits for workers to join" if n == 0 else ""), file=sys.stderr)
     return client, local
 
 

@@ -62,8 +62,8 @@ def _same(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 
 def _mc(n, seed=0, **kw):
-    return sd.monte_carlo("paper-1", DISTS, n=n, seed=seed, model=MODEL, chunk_size=CHUNK,
-                          progress=False, **kw)
+    kw.setdefault("progress", False)
+    return sd.monte_carlo("paper-1", DISTS, n=n, seed=seed, model=MODEL, chunk_size=CHUNK, **kw)
 
 
 def test_a_sweep_on_two_workers_is_the_single_process_table_and_file(client, tmp_path):
@@ -122,6 +122,58 @@ def test_a_lost_client_resumes_from_the_chunk_store(client, tmp_path):
     assert out.read_bytes() == ref.read_bytes()
 
 
+def test_finished_chunks_are_released_from_the_workers(client):
+    held = []
+
+    def count(done, total):  # results of this client's tasks still kept on the cluster
+        held.append(sum(st.status == "finished" for st in client.futures.values()))
+
+    client.run(_dask_helpers.slow_chunks, 0.1)  # the client keeps up with the chunks
+    try:
+        _mc(20 * CHUNK, seed=4, client=client, progress=count)
+    finally:
+        client.run(_dask_helpers.normal_chunks)
+    # Kept, they would number 20 at the end; released, only those not yet handled remain
+    # (a release takes a moment to reach the scheduler).
+    assert len(held) == 20 and max(held) <= 4, held
+
+
+def test_two_runs_of_one_study_at_once_keep_apart(client, tmp_path):
+    import threading
+
+    client.run(_dask_helpers.slow_chunks, 0.1)  # the two runs overlap
+    outs = {3: tmp_path / "a.csv", 5: tmp_path / "b.csv"}
+    tables, errors, own_folder = {}, [], []
+
+    def study(chunk):
+        folder = outs[chunk].with_name(outs[chunk].name + ".chunks")
+
+        def saved(done, total):  # each finished chunk is in this run's own folder
+            own_folder.append(len(list(folder.glob("chunk-*.npz"))) >= -(-done // chunk))
+
+        try:
+            tables[chunk] = sd.monte_carlo("paper-1", DISTS, n=30, seed=5, model=MODEL,
+                                           chunk_size=chunk, out=outs[chunk], progress=saved,
+                                           client=client)
+        except Exception as exc:  # noqa: BLE001 - reported below, in the test thread
+            errors.append(exc)
+
+    try:
+        threads = [threading.Thread(target=study, args=(k,)) for k in outs]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        client.run(_dask_helpers.normal_chunks)
+    assert not errors, errors
+    assert own_folder and all(own_folder)
+    ref = sd.monte_carlo("paper-1", DISTS, n=30, seed=5, model=MODEL, chunk_size=3,
+                         progress=False, client=False)
+    for chunk in outs:
+        _same(ref, tables[chunk])
+
+
 def test_a_killed_worker_loses_nothing(client, tmp_path):
     pids = client.run(_dask_helpers.slow_chunks, 0.3)  # long enough to end one mid-study
     victim = _workers(client)[0]
@@ -157,6 +209,21 @@ def test_workers_read_the_clients_space_weather_file(client):
     df = sd.monte_carlo(sc, dists, n=8, chunk_size=4, progress=False, client=client)
     _same(ref, df)
     assert (df["status"] == "stopped").all()
+
+
+def test_a_worker_that_cannot_see_the_space_weather_file_says_so(tmp_path):
+    from satdrag_jax.studies import cluster
+    from satdrag_jax.studies.members import mc_members
+
+    members = mc_members({"orbit.e0": "uniform(0.38,0.4)"}, 2, 0)
+    task = cluster.ChunkTask(load_scenario("paper-1-msis", **{"atmosphere.date": "2003-10-29"}),
+                             MODEL, members.spec, "digest", 0, np.arange(2), 2, None,
+                             str(tmp_path / "SW-All.csv"), None)
+    with pytest.raises(cluster.ClusterError) as err:
+        cluster.run_chunk(task)  # here, as a worker would
+    msg = str(err.value)
+    assert "\n" not in msg and "cannot read the space-weather file" in msg
+    assert str(tmp_path / "SW-All.csv") in msg and "every node" in msg
 
 
 def test_devices_are_refused_with_a_client(client):

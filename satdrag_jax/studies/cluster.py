@@ -28,6 +28,7 @@ import os
 import sys
 import threading
 import time
+import uuid
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -73,10 +74,19 @@ def resolve_client(client) -> Any | None:
     return client
 
 
+def _serves_dashboard() -> bool:
+    """On the scheduler: whether it can serve the dashboard (bokeh installed)."""
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
+
+
 def dashboard(client) -> str | None:
-    """The address of the cluster's dashboard, where the scheduler serves one."""
-    services = client.scheduler_info().get("services", {})
-    return client.dashboard_link if "dashboard" in services else None
+    """The address of the cluster's dashboard, where the scheduler serves one (it needs bokeh;
+    without it the address shows only a note saying so)."""
+    if "dashboard" not in client.scheduler_info().get("services", {}):
+        return None
+    return client.dashboard_link if client.run_on_scheduler(_serves_dashboard) else None
 
 
 class ChunkTask(NamedTuple):
@@ -150,6 +160,10 @@ def _prepare_worker(task: ChunkTask) -> tuple:
     if task.space_weather is not None:
         from ..atmosphere.space_weather import use_space_weather
 
+        if not os.path.isfile(task.space_weather):
+            raise ClusterError(f"worker {_worker_name()}: cannot read the space-weather file "
+                               f"{task.space_weather} (--space-weather): on a cluster, give a "
+                               "file that every node sees")
         use_space_weather(task.space_weather)
     members = members_from_spec(task.members)
     prepared = _prepare(task.scenario, tuple(sorted(members.keys)), task.model)
@@ -171,19 +185,27 @@ def _compute_chunk(task: ChunkTask) -> dict:
 
 def run_chunk(task: ChunkTask) -> ChunkDone:
     """Run one chunk on a worker and save it to ``OUT.chunks/`` (the Dask task of a study)."""
-    from .storage import Sidecar
+    from .storage import Sidecar, StorageError
 
     t_start = time.time()
     res = _compute_chunk(task)
+    worker = _worker_name()
     if task.out is not None:
-        Sidecar(Path(task.out)).save(task.chunk, res, task.member)
+        try:
+            Sidecar(Path(task.out)).save(task.chunk, res, task.member)
+        except StorageError as exc:  # say where: the client may well write there
+            raise StorageError(f"worker {worker}: {exc}") from None
+    return ChunkDone(task.chunk, res, worker, t_start, time.time())
+
+
+def _worker_name() -> str:
+    """The address of the Dask worker running this code (its PID outside a worker)."""
     try:
         from distributed import get_worker
 
-        worker = get_worker().address
+        return get_worker().address
     except (ImportError, ValueError):  # run outside a worker (a test, a debugger)
-        worker = f"pid {os.getpid()}"
-    return ChunkDone(task.chunk, res, worker, t_start, time.time())
+        return f"pid {os.getpid()}"
 
 
 def run_chunks(client, sc: Scenario, model: str, members, plan, run_order: np.ndarray,
@@ -198,34 +220,49 @@ def run_chunks(client, sc: Scenario, model: str, members, plan, run_order: np.nd
     digest = hashlib.sha256(f"{sc.to_toml()}\0{model}\0{members.digest}".encode()).hexdigest()
     cache_dir = jax.config.jax_compilation_cache_dir
     size = plan.chunks[0][1] - plan.chunks[0][0]
+    # The keys name the study and the chunk (the dashboard shows which chunk runs where) and
+    # this run: two runs of one study at once never share a task, and so never each other's
+    # results or chunk folders.
+    run = f"satdrag-{digest[:12]}-{uuid.uuid4().hex[:8]}"
     futures = {}
     for c, (start, stop) in enumerate(plan.chunks):
         if c in results:
             continue
         task = ChunkTask(sc, model, members.spec, digest, c, run_order[start:stop], size,
                          None if out is None else str(out.resolve()), space_weather, cache_dir)
-        # The key names the study and the chunk: the dashboard shows which chunk runs where.
-        futures[client.submit(run_chunk, task, key=f"satdrag-{digest[:12]}-chunk-{c:08d}",
-                              pure=False)] = c
+        futures[client.submit(run_chunk, task, key=f"{run}-chunk-{c:08d}", pure=False)] = c
+    saved = (f"the finished chunks are saved in {out.name}.chunks: rerun with --resume"
+             if out is not None else "nothing is saved without an output file")
     timeline = []
     try:
-        for future in distributed.as_completed(futures):
+        for future in distributed.as_completed(list(futures)):
             c = futures[future]
             try:
                 done = future.result()
-            except distributed.client.FutureCancelledError:
-                raise ClusterError(f"chunk {c}: cancelled on the cluster") from None
-            except distributed.scheduler.KilledWorker as exc:
-                raise ClusterError(f"chunk {c}: {_one_line(exc)} (a worker died each time it "
-                                   "ran it); the finished chunks are saved: rerun with "
-                                   "--resume") from None
+            except distributed.scheduler.KilledWorker:
+                raise ClusterError(f"chunk {c}: killed every worker it ran on, "
+                                   f"{1 + _allowed_failures()} times; {saved}") from None
+            except (distributed.client.FutureCancelledError, OSError) as exc:
+                # The scheduler was lost, or someone cancelled the study's tasks.
+                raise ClusterError(f"chunk {c}: lost on the cluster ({type(exc).__name__}: "
+                                   f"the scheduler gone, or the task cancelled); {saved}") from None
             results[c] = done.results
             timeline.append(done._replace(results={}))
+            # Release the result at once: the workers keep no finished chunk in memory, and a
+            # worker that dies later has nothing of this study for the scheduler to recompute.
+            del futures[future]
+            future.release()
             bar.update(plan.chunks[c][1] - plan.chunks[c][0])
     except BaseException:
         client.cancel(list(futures))
         raise
     return timeline
+
+
+def _allowed_failures() -> int:
+    import dask
+
+    return int(dask.config.get("distributed.scheduler.allowed-failures", 3))
 
 
 def _one_line(exc: BaseException) -> str:
