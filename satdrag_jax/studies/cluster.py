@@ -151,7 +151,7 @@ def _prepare_worker(task: ChunkTask) -> tuple:
 
     from .devices import sharded
     from .members import members_from_spec
-    from .study import _prepare
+    from .study import prepare_study
 
     jax.config.update("jax_enable_x64", True)  # the client checked float64; a worker too
     if task.cache_dir and not jax.config.jax_compilation_cache_dir:
@@ -166,7 +166,7 @@ def _prepare_worker(task: ChunkTask) -> tuple:
                                "file that every node sees")
         use_space_weather(task.space_weather)
     members = members_from_spec(task.members)
-    prepared = _prepare(task.scenario, tuple(sorted(members.keys)), task.model)
+    prepared = prepare_study(task.scenario, tuple(sorted(members.keys)), task.model)
     devices = tuple(jax.local_devices())
     mesh, fn = sharded(prepared.config, task.model, prepared.keys, devices)
     padded = -(-task.size // len(devices)) * len(devices)
@@ -176,11 +176,11 @@ def _prepare_worker(task: ChunkTask) -> tuple:
 def _compute_chunk(task: ChunkTask) -> dict:
     """The results of one chunk, computed on this process's devices."""
     from .devices import dispatch
-    from .study import _chunk_inputs, _chunk_results
+    from .study import chunk_inputs, chunk_results
 
     prepared, members, mesh, fn, padded = _worker_state(task)
-    ok, varying = _chunk_inputs(prepared, members, task.member)
-    return _chunk_results(dispatch(fn, mesh, prepared.fixed, varying, padded), ok)
+    ok, varying = chunk_inputs(prepared, members, task.member)
+    return chunk_results(dispatch(fn, mesh, prepared.fixed, varying, padded), ok)
 
 
 def run_chunk(task: ChunkTask) -> ChunkDone:

@@ -103,7 +103,7 @@ and valid at any eccentricity (see [`satdrag_jax.runner`][satdrag_jax.runner]).
 _FLOAT_FIELDS = tuple(f for f in RESULT_FIELDS if f not in ("status", "in_validity"))
 
 
-def _prepare(scenario: Scenario, keys: tuple[str, ...], model: str) -> runner.Prepared:
+def prepare_study(scenario: Scenario, keys: tuple[str, ...], model: str) -> runner.Prepared:
     """[`prepare`][satdrag_jax.runner.prepare] for varying ``keys`` (sorted), each of which the
     scenario must set: a study varies values the scenario has, never ones it ignores."""
     runner.check_model(model, scenario)
@@ -143,7 +143,7 @@ def _run_order(sc: Scenario, keys: tuple[str, ...], members: Members, model: str
         return order
     import jax
 
-    sc_r, config, _, fixed, base = _prepare(sc, keys, "analytic")
+    sc_r, config, _, fixed, base = prepare_study(sc, keys, "analytic")
     mesh, fn = sharded(config, "analytic", keys, devices)
     size = min(_PREDICT_CHUNK, members.n)
     padded = -(-size // len(devices)) * len(devices)
@@ -270,7 +270,7 @@ def _open_sidecar(sidecar: Sidecar, sc: Scenario, members: Members, model: str,
         sidecar.start(manifest)
 
 
-def _chunk_inputs(prepared: runner.Prepared, members: Members,
+def chunk_inputs(prepared: runner.Prepared, members: Members,
                   idx: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``(ok, varying)`` for the members ``idx``: which are admissible, and the values each
     runs with (an inadmissible member runs with the base scenario's and is reported invalid)."""
@@ -281,7 +281,7 @@ def _chunk_inputs(prepared: runner.Prepared, members: Members,
     return ok, varying
 
 
-def _chunk_results(out, ok: np.ndarray) -> dict[str, np.ndarray]:
+def chunk_results(out, ok: np.ndarray) -> dict[str, np.ndarray]:
     """A dispatched chunk's results as NumPy arrays, its inadmissible members invalid."""
     res = collect(out, len(ok))
     if not ok.all():
@@ -316,7 +316,7 @@ def _run_chunks(prepared: runner.Prepared, model: str, members: Members, plan: _
 
     def finish(c, ok, out):
         start, stop = chunks[c]
-        res = _chunk_results(out, ok)
+        res = chunk_results(out, ok)
         if sidecar is not None:
             sidecar.save(c, res, run_order[start:stop])
         results[c] = res
@@ -328,7 +328,7 @@ def _run_chunks(prepared: runner.Prepared, model: str, members: Members, plan: _
         pending = None
         for c in todo:
             start, stop = chunks[c]
-            ok, varying = _chunk_inputs(prepared, members, run_order[start:stop])
+            ok, varying = chunk_inputs(prepared, members, run_order[start:stop])
             running = (c, ok, dispatch(fn, mesh, prepared.fixed, varying, plan.padded))
             if pending is not None:
                 finish(*pending)
@@ -371,7 +371,7 @@ def _study(scenario, members: Members, model: str, out, chunk_size: int | None, 
     if resume and path is None:
         raise ScenarioError("resume: needs an output file (out / --out) whose chunks to resume")
     keys = tuple(sorted(members.keys))
-    prepared = _prepare(sc, keys, model)
+    prepared = prepare_study(sc, keys, model)
     plan = _plan(members.n, chunk_size, devices)
     if client is not None and plan.nproc > 1:
         raise ScenarioError("client: a Dask study runs from one process, not under "
