@@ -138,7 +138,7 @@ _STATE_LOCK = threading.Lock()
 
 def _worker_state(task: ChunkTask) -> tuple:
     """The prepared batch of the task's study on this worker, built at its first chunk."""
-    key = f"{task.digest}:{task.size}"
+    key = f"{task.digest}:{task.size}:{task.space_weather}"  # the file is read when prepared
     with _STATE_LOCK:  # a worker with several threads builds it once
         if key not in _STATE:
             _STATE.clear()  # one study at a time per worker: the previous one's arrays go
