@@ -27,6 +27,12 @@ def _paper1(**overrides):
     return sd.load_scenario("paper-1", **{"orbit.hp0_km": HP0, "stop.e": 0.05, **overrides})
 
 
+def _by_apsides(orbit_extra: str = "") -> str:
+    """A one-day scenario whose orbit is given by its perigee and apogee heights."""
+    return (f"[orbit]\n{orbit_extra}hp0_km = {HP0}\nha0_km = {HA0}\n"
+            "[vehicle]\neps = 1e-3\n[stop]\ndays = 1.0\n")
+
+
 def _write(tmp_path, text):
     path = tmp_path / "mine.toml"
     path.write_text(text)
@@ -59,16 +65,7 @@ def test_a_circular_orbit_from_equal_heights():
 
 
 def test_apogee_and_eccentricity_together_are_refused(tmp_path):
-    path = _write(tmp_path, f"""
-[orbit]
-e0 = 0.1
-hp0_km = {HP0}
-ha0_km = {HA0}
-[vehicle]
-eps = 1e-3
-[stop]
-days = 1.0
-""")
+    path = _write(tmp_path, _by_apsides("e0 = 0.1\n"))
     with pytest.raises(sd.ScenarioError) as err:
         sd.load_scenario(path)
     msg = str(err.value)
@@ -93,15 +90,7 @@ def test_bad_apogee_heights(overrides, words):
 
 
 def test_overrides_switch_between_e0_and_the_apogee(tmp_path):
-    path = _write(tmp_path, f"""
-[orbit]
-hp0_km = {HP0}
-ha0_km = {HA0}
-[vehicle]
-eps = 1e-3
-[stop]
-days = 1.0
-""")
+    path = _write(tmp_path, _by_apsides())
     assert sd.load_scenario(path, **{"orbit.e0": 0.05})["orbit.e0"] == 0.05
     # A new perigee with the file's apogee: e0 follows both.
     moved = sd.load_scenario(path, **{"orbit.hp0_km": 300.0})
