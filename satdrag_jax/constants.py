@@ -14,6 +14,8 @@ MU_KM3_S2 = 398600.4418
 """Earth's gravitational parameter, km^3 / s^2 (WGS-84 / EGM96 value)."""
 R_E_KM = 6378.137
 """Earth's equatorial radius, km, used for altitudes (WGS-84)."""
+WGS84_FLATTENING = 1.0 / 298.257223563
+"""Flattening of the WGS-84 ellipsoid, ``(a - b) / a``: NRLMSIS's heights are above it."""
 
 SECONDS_PER_HOUR = 3600.0
 HOURS_PER_DAY = 24.0

@@ -12,7 +12,10 @@ with pymsis ([`msis_table`][satdrag_jax.atmosphere.msis.msis_table], cached) and
 constants, normalised at the traced ``r1``. With ``atmosphere.activity = "history"`` the
 config holds the history's start date and Ap instead, and the tables over NRLMSIS's daily
 inputs with the inputs of every day enter as constants ([`msis_history_atmosphere`][satdrag_jax.params.msis_history_atmosphere]); the start
-within the history, ``atmosphere.date_offset_days``, is traced.
+within the history, ``atmosphere.date_offset_days``, is traced. Either is read at geodetic
+heights, above the WGS-84 ellipsoid, as NRLMSIS defines them
+([`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic]): the models take each point's latitude from the orbit's
+inclination and argument of latitude.
 """
 
 from __future__ import annotations
@@ -26,7 +29,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .atmosphere.activity import activity_series
-from .atmosphere.laws import Exponential, PiecewiseExponential, TabulatedLogSpline
+from .atmosphere.laws import (
+    Exponential,
+    Geodetic,
+    PiecewiseExponential,
+    TabulatedLogSpline,
+    geodetic,
+)
 from .atmosphere.msis import msis_flux_nodes, msis_table
 from .atmosphere.msis_activity import MsisActivity, day_of_year_phase, msis_activity_tables
 from .atmosphere.space_weather import SpaceWeatherError
@@ -89,7 +98,8 @@ class Params(NamedTuple):
 
     Attributes:
         p0, e0, sigma0, theta0, i0, node0: initial elements (angles in rad).
-        atmosphere: the density law and its parameters.
+        atmosphere: the density law and its parameters (an msis law read at geodetic
+            heights, [`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic]).
         eps, cx, cy, cn, c1: small parameter (1.4) and aerodynamic coefficients.
         r1_km: drag radius, km (for converting results back).
         r_earth: Earth's radius over ``r1`` (re-entry when the perigee falls below it).
@@ -105,7 +115,7 @@ class Params(NamedTuple):
     theta0: jnp.ndarray
     i0: jnp.ndarray
     node0: jnp.ndarray
-    atmosphere: Exponential | PiecewiseExponential | TabulatedLogSpline | MsisActivity
+    atmosphere: Exponential | PiecewiseExponential | Geodetic
     eps: jnp.ndarray
     cx: jnp.ndarray
     cy: jnp.ndarray
@@ -302,6 +312,8 @@ def build(values: dict, config: Config) -> Params:
             f.get("atmosphere.reference_offset_days"))
     elif config.atmosphere == "msis":
         atmosphere, ln_rho1 = msis_atmosphere(config, r1)
+    if config.atmosphere == "msis":  # NRLMSIS's heights are above the ellipsoid
+        atmosphere = geodetic(atmosphere, r1)
     elif config.atmosphere == "exponential":
         atmosphere = Exponential(h=f["atmosphere.H_km"] / r1)
     else:

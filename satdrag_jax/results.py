@@ -114,9 +114,7 @@ class Result(NamedTuple):
 def lambda_p(y, prm: Params):
     """``lambda p = e p / h(r_pi)``: the large parameter of the Laplace asymptotics (1.13)."""
 
-    e = eccentricity(y)
-    rp = y[P] / (1.0 + e)
-    return e * y[P] / prm.atmosphere.at(y[TAU]).scale_height(rp)
+    return laplace.lambda_p(y, prm)
 
 
 def history_dict(h, r1):

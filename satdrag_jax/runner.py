@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .atmosphere.laws import effective_radius
 from .constants import R_E_KM, hours_to_tau
 from .dynamics import laplace
 from .params import Config, Params, build, split
@@ -105,8 +106,10 @@ def _analytic(prm: Params, config: Config) -> Result:
     # use its local scale height at the initial perigee, and a law that changes in time is
     # taken at the start (approximations, flagged below).
     atmosphere = prm.atmosphere.at(jnp.zeros_like(prm.p0))
-    h = atmosphere.scale_height(rp0)
-    rho0 = atmosphere.density(rp0)
+    # A geodetic law (NRLMSIS) is read at the initial perigee's latitude.
+    rp_law = effective_radius(atmosphere, rp0, jnp.sin(prm.i0) * jnp.sin(prm.sigma0))
+    h = atmosphere.scale_height(rp_law)
+    rho0 = atmosphere.density(rp_law)
     first = config.analytic_order == 1
     if config.control == "perigee-raise":
         rp = an.perigee_radius_lift(e, e0, rp0, h, prm.cx, prm.c1)

@@ -32,6 +32,7 @@ from satdrag_jax.atmosphere.activity import (
     forecast_daily,
     forecast_weights,
 )
+from satdrag_jax.atmosphere.laws import Geodetic
 from satdrag_jax.atmosphere.msis_activity import (
     MsisActivity,
     day_of_year_phase,
@@ -229,7 +230,8 @@ def kosmos_prm():
 def test_the_scenario_reads_its_inputs_from_its_date(kosmos_prm):
     _, config, values, prm = kosmos_prm
     assert config.msis_history == ("2000-01-02", 10.0, SW.load_space_weather()) and config.msis is None
-    law = prm.atmosphere
+    assert isinstance(prm.atmosphere, Geodetic)  # NRLMSIS's heights are above the ellipsoid
+    law = prm.atmosphere.law
     day = hours_to_tau(24.0, values["atmosphere.r1_km"])
     start = values["atmosphere.date_offset_days"]
     s = activity_series(SPACE_WEATHER, "2000-01-02", 6000)
@@ -240,12 +242,12 @@ def test_the_scenario_reads_its_inputs_from_its_date(kosmos_prm):
     assert abs(float(law.at(0.0).density(1.0)) - 1.0) < 1e-13  # rho1: at r1 at the start
     # A later start reads further on: the traced offset, no new table.
     prm2 = params.build({**values, "atmosphere.date_offset_days": start + 400.0}, config)
-    assert abs(float(prm2.atmosphere.flux(0.5 * day - start * day)) - s.f107a[400]) < 1e-9
+    assert abs(float(prm2.atmosphere.law.flux(0.5 * day - start * day)) - s.f107a[400]) < 1e-9
 
 
 def test_density_follows_the_activity_and_is_differentiable_in_time(kosmos_prm):
     _, _, values, prm = kosmos_prm
-    law = prm.atmosphere
+    law = prm.atmosphere.law
     day = hours_to_tau(24.0, values["atmosphere.r1_km"])
     r = (R_E_KM + 400.0) / values["atmosphere.r1_km"]
 
@@ -274,9 +276,9 @@ def test_the_flux_exponent_scales_the_density_by_a_power_of_the_flux(kosmos_prm)
     _, config, values, _ = kosmos_prm
     beta, gamma = 0.7, -0.8
     flat = {**values, "atmosphere.flux_curvature": 0.0}
-    plain = params.build({**flat, "atmosphere.flux_exponent": 0.0}, config).atmosphere
+    plain = params.build({**flat, "atmosphere.flux_exponent": 0.0}, config).atmosphere.law
     bent = params.build({**values, "atmosphere.flux_exponent": beta,
-                         "atmosphere.flux_curvature": gamma}, config).atmosphere
+                         "atmosphere.flux_curvature": gamma}, config).atmosphere.law
     r = jnp.linspace(0.99, 1.2, 5)
     day = hours_to_tau(24.0, values["atmosphere.r1_km"])
     f0 = float(plain.flux(0.0))

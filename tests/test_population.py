@@ -56,7 +56,7 @@ def synthetic():
     for j, hp in enumerate(PERIGEES_KM):
         t = np.sort(rng.uniform(0.2, N_DAYS - 0.5, 48))
         a = np.full(t.size, P.R_E_KM + hp + 5.0)
-        rows.append(P._object(t, a, np.full(t.size, 0.0007), N_DAYS))
+        rows.append(P._object(t, a, np.full(t.size, 0.0007), (0.0, 0.0), N_DAYS))
     objects = jax.tree_util.tree_map(lambda *x: np.stack(x), *rows)
     d_true = _storm(N_DAYS, len(HEIGHTS))
     model, _ = P._functions()
@@ -204,7 +204,7 @@ def test_a_scenario_applies_a_correction_and_refuses_one_that_does_not_apply(tmp
         laws = []
         for sc in (plain, with_corr):
             config, values = params.split(sc)
-            laws.append(params.build(values, config).atmosphere)
+            laws.append(params.build(values, config).atmosphere.law)
         tau = hours_to_tau(24.0 * 2.0, R_E_KM + 400.0)  # 2026-01-22, day 7 of the correction
         ratio = float(laws[1].at(tau).density(1.05) / laws[0].at(tau).density(1.05)
                       * np.exp(laws[1].ln_rho1 - laws[0].ln_rho1))

@@ -16,6 +16,7 @@ from satdrag_jax.atmosphere.space_weather import use_space_weather
 from satdrag_jax.cli import main
 from satdrag_jax.reentry import detect_manoeuvres, free_decay_start
 from satdrag_jax.reentry.manoeuvres import ACTIVE_DAYS, LOWER_KM, SETTLE_DAYS
+from satdrag_jax.reentry.model import orbit_shape
 from satdrag_jax.reentry.predict import ReentryError, days_since_unix, parse_utc, predict_reentry
 
 DATA = Path(os.environ.get("SATDRAG_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -244,7 +245,8 @@ def test_no_look_ahead(capsys, tmp_path):
     assert later.sum() >= 5
     changed = sd.Observations.from_dict({
         "epoch": obs.epoch, "e": np.where(later, obs.e * 0.5, obs.e),
-        "hp_km": np.where(later, obs.hp_km + 40.0, obs.hp_km)})
+        "hp_km": np.where(later, obs.hp_km + 40.0, obs.hp_km),
+        "i_deg": np.where(later, obs.i_deg + 3.0, obs.i_deg), "argp_deg": obs.argp_deg})
     sw = tmp_path / "SW-All.csv"
     with open(SW, newline="") as src, open(sw, "w", newline="") as dst:
         rows = csv.DictReader(src)
@@ -395,7 +397,8 @@ def test_a_chunked_ensemble_is_the_one_batch_ensemble(monkeypatch):
 
     def run():
         return P._run_ensemble(SW, series, np.random.default_rng(8), ln_b,
-                               6378.137 + 200.0, 0.002, 30.0, 200.0, lambda msg: None)
+                               6378.137 + 200.0, orbit_shape(0.002, 51.6), 30.0, 200.0,
+                               lambda msg: None)
 
     one = run()
     monkeypatch.setattr(P, "ENSEMBLE_CHUNK_BYTES", 16 * (P.MEMBER_RUN_BYTES + 3 * 8 * 256))

@@ -1,7 +1,8 @@
 """The atmosphere: density laws, the NRLMSIS 2.1 tables and the space weather that drives them.
 
 - [`satdrag_jax.atmosphere.laws`][satdrag_jax.atmosphere.laws]: the density laws as pytrees (exponential (1.3),
-  piecewise exponential, tabulated log-spline, a law scaled by a factor of time);
+  piecewise exponential, tabulated log-spline, a law scaled by a factor of time, a law read
+  at geodetic heights);
 - [`satdrag_jax.atmosphere.msis`][satdrag_jax.atmosphere.msis]: the global-mean NRLMSIS 2.1 profile tabulated once
   per activity;
 - [`satdrag_jax.atmosphere.msis_activity`][satdrag_jax.atmosphere.msis_activity]: the law of a dated run, NRLMSIS driven by its
@@ -15,6 +16,7 @@ from .activity import ActivitySeries, activity_series
 from .laws import (
     Exponential,
     FactorHistory,
+    Geodetic,
     LogDensityTable,
     PiecewiseExponential,
     Scaled,
@@ -27,6 +29,7 @@ __all__ = [
     "ActivitySeries",
     "Exponential",
     "FactorHistory",
+    "Geodetic",
     "LogDensityTable",
     "MsisActivity",
     "PiecewiseExponential",

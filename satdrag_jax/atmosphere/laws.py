@@ -29,6 +29,12 @@ per solar and geomagnetic activity with the optional package ``pymsis``) and
 [`MsisActivity`][satdrag_jax.atmosphere.msis_activity.MsisActivity] (that profile tabulated over NRLMSIS's daily inputs too, and
 driven by them day by day, [`activity_series`][satdrag_jax.atmosphere.activity.activity_series]); any of them times a density factor in time,
 [`FactorHistory`][satdrag_jax.atmosphere.laws.FactorHistory].
+
+Height: a law is a function of the geocentric radius, the paper's spherical atmosphere.
+NRLMSIS's heights are geodetic, above the WGS-84 ellipsoid, which lies up to 21 km inside the
+equatorial sphere: [`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic] reads a law at the height above the
+ellipsoid of each point of the orbit (its latitude from the inclination and the argument of
+latitude), and every NRLMSIS law of the library is read through it.
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
+
+from ..constants import R_E_KM, WGS84_FLATTENING
 
 
 class Exponential(NamedTuple):
@@ -434,6 +442,83 @@ class Scaled(NamedTuple):
     def at(self, tau):
         """The law at time ``tau``: itself (already taken at one time)."""
         return self
+
+
+class Geodetic(NamedTuple):
+    """A law whose height is geodetic: the density at radius ``r`` and geocentric latitude
+    ``phi`` is the wrapped law's at the radius ``R + h``, ``h`` the height above the reference
+    ellipsoid of equatorial radius ``R`` and flattening ``f``.
+
+    To second order in ``f`` (within 0.1 m of the exact conversion from 80 to 1000 km),
+
+        h = r - R (1 - f s^2 - 2 f^2 s^2 (1 - s^2) (R / r - 1/4)),   s = sin(phi),
+
+    so a point at latitude ``phi`` is read ``R f s^2`` higher than on the equator: 4.8 km on
+    average over an orbit inclined at 42 deg, 10.5 km at 97 deg. Below 200 km the scale
+    height falls to 8 km at 120 km, so a reading above the sphere makes drag too strong by a
+    factor that grows as an object descends. The models take the latitude of each point from
+    the state (``sin(phi) = sin(i) sin(u)``, [`effective_radius`][satdrag_jax.atmosphere.laws.effective_radius]); read without
+    one (``density(r)``: the paper's closed forms, the start checks) the law is the
+    wrapped law, the equator's. The density is normalised at ``r1`` on the equator.
+
+    Attributes:
+        law: the wrapped law, in geocentric radius above the sphere of radius ``R``.
+        r_eq: ``R`` over ``r1`` (the equatorial radius, [`R_E_KM`][satdrag_jax.constants.R_E_KM]).
+        flattening: ``f``, [`WGS84_FLATTENING`][satdrag_jax.constants.WGS84_FLATTENING].
+    """
+
+    law: object
+    r_eq: jnp.ndarray
+    flattening: float = WGS84_FLATTENING
+
+    def effective_radius(self, r, sin_lat):
+        """``R + h``: the radius at which the wrapped law gives the density at radius ``r``
+        (units of ``r1``) and geocentric latitude ``asin(sin_lat)``."""
+        s2 = sin_lat * sin_lat
+        f = self.flattening
+        return r + self.r_eq * f * s2 * (1.0 + 2.0 * f * (1.0 - s2) * (self.r_eq / r - 0.25))
+
+    def density(self, r):
+        """Density over ``rho1`` at radius ``r`` on the equator."""
+        return self.law.density(r)
+
+    def cutoff_radius(self, rp, x):
+        """A radius beyond which the density at any latitude is below ``exp(-x)`` of the
+        perigee's at any latitude: the wrapped law's from a perigee raised by the largest
+        offset, ``R f`` (pole over equator), which never cuts the arc shorter."""
+        return self.law.cutoff_radius(rp + self.r_eq * self.flattening, x)
+
+    def scale_height(self, r):
+        """Local scale height over ``r1`` (the wrapped law's at ``r``)."""
+        return self.law.scale_height(r)
+
+    def at(self, tau):
+        """The law at time ``tau``: the wrapped law's, read on the ellipsoid."""
+        return self._replace(law=self.law.at(tau))
+
+
+def is_geodetic(law) -> bool:
+    """Whether ``law`` (taken at a time) reads geodetic heights: a
+    [`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic] law, or one scaled by a factor. Static: the models compute the latitude of
+    each point only where it is needed."""
+    return isinstance(law, Geodetic) or (isinstance(law, Scaled) and is_geodetic(law.law))
+
+
+def effective_radius(law, r, sin_lat):
+    """The radius at which ``law.density`` gives the density at radius ``r`` and geocentric
+    latitude ``asin(sin_lat)``: ``r`` itself for a spherical law, ``R + h`` (the height
+    above the ellipsoid) for a [`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic] one."""
+    if isinstance(law, Geodetic):
+        return law.effective_radius(r, sin_lat)
+    if isinstance(law, Scaled):
+        return effective_radius(law.law, r, sin_lat)
+    return r
+
+
+def geodetic(law, r1_km):
+    """``law`` read at geodetic heights ([`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic]) for the drag radius ``r1_km`` (km,
+    traceable)."""
+    return Geodetic(law, jnp.asarray(R_E_KM, dtype=jnp.float64) / r1_km)
 
 
 @functools.lru_cache(maxsize=32)

@@ -166,18 +166,18 @@ def msis_node_altitudes():
 def msis_global_mean(alt_km, f107, f107a, ap, day_of_year=None):
     """NRLMSIS 2.1 total mass density averaged over the globe, kg/m^3, at altitudes ``alt_km``.
 
-    Why a global mean: the models see the density as a function of the radius alone (the
-    paper's spherically symmetric atmosphere), so the latitude, local time and season of each
-    perigee pass are averaged out. A mean over the orbit's latitude band would depend on the
-    inclination and on the line of apsides, which drift during a run, and would make the
-    inclination a compile-time constant (one table per value, no gradient in ``orbit.i0_deg``);
-    the diurnal bulge and the seasons move the density by +-20 % to 30 % about this mean, an
-    uncertainty of the same order as NRLMSIS's own.
+    Why a global mean: the paper's atmosphere is a function of height alone, so the
+    latitude, local time and season of each perigee pass are averaged out. A mean over the
+    orbit's latitude band would depend on the inclination and on the line of apsides, which
+    drift during a run, and would make the inclination a compile-time constant (one table per
+    value, no gradient in ``orbit.i0_deg``); the diurnal bulge and the seasons move the density
+    by +-20 % to 30 % about this mean, an uncertainty of the same order as NRLMSIS's own.
 
     The average is over area ([`MSIS_LATITUDES`][satdrag_jax.atmosphere.msis.MSIS_LATITUDES] Gauss-Legendre latitudes in ``sin``
     latitude) and local time ([`MSIS_LONGITUDES`][satdrag_jax.atmosphere.msis.MSIS_LONGITUDES] longitudes at 00 UT), on one day of the
     year, or over [`MSIS_ANNUAL_DAYS`][satdrag_jax.atmosphere.msis.MSIS_ANNUAL_DAYS] when ``day_of_year`` is ``None``. Altitudes are
-    geodetic in NRLMSIS; here they are read as heights above a sphere of radius ``R_E``.
+    geodetic, as in NRLMSIS: the models read the profile at the height above the ellipsoid of
+    each point of an orbit ([`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic]).
 
     Args:
         alt_km: altitudes, km (1-D).

@@ -19,6 +19,9 @@ eqs. (1.6)-(1.7) combine into rates of ``k`` and ``q`` free of ``1/e``:
 with ``w = 1 + e cos(theta)``, ``V = sqrt(1 + 2 e cos(theta) + e^2)``. The lateral force
 (3.1) (read with ``eps rho Cn`` where the OCR prints ``e p Cn``, like the drag and lift terms) turns the plane; its argument of latitude is
 ``u = theta + omega = L + delta``, and ``d(delta)/dtau = -cos(i) d(node)/dtau``.
+
+A law that reads geodetic heights ([`Geodetic`][satdrag_jax.atmosphere.laws.Geodetic], NRLMSIS) is read at the latitude of
+each point, ``sin(phi) = sin(i) sin(u)``.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+
+from ..atmosphere.laws import effective_radius, is_geodetic
 
 # Indices into the state vector.
 P, K, Q, TAU, INC, NODE, DELTA = range(7)
@@ -91,7 +96,13 @@ def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = Tr
     v = jnp.sqrt(v2)
     r = p / w
     sqrt_p = jnp.sqrt(p)
-    rho = atmosphere.at(tau).density(r)  # the law at the state's time (static: itself)
+    law = atmosphere.at(tau)  # the law at the state's time (static: itself)
+    cos_d, sin_d = jnp.cos(delta), jnp.sin(delta)
+    sin_u = sin_l * cos_d + cos_l * sin_d  # u = L + delta, the argument of latitude
+    if is_geodetic(law):  # static: the latitude only where the law reads the ellipsoid
+        rho = law.density(effective_radius(law, r, jnp.sin(inc) * sin_u))
+    else:
+        rho = law.density(r)
     a = forces.eps * rho * v / sqrt_p
     cx, cy, cn = forces.cx, forces.cy, forces.cn
     cyw = cy / w
@@ -106,9 +117,7 @@ def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = Tr
         return jnp.stack([dp, dk, dq, one, zero, zero, zero])
     # Lateral force, eq. (3.1); guarded so that cn = 0 never divides by sin(i) = 0.
     # u = L + delta, by the angle-sum formulas.
-    cos_d, sin_d = jnp.cos(delta), jnp.sin(delta)
     cos_u = cos_l * cos_d - sin_l * sin_d
-    sin_u = sin_l * cos_d + cos_l * sin_d
     b = forces.eps * rho * cn * v2 / (sqrt_p * w)
     di = b * cos_u
     sin_i = jnp.sin(inc)

@@ -88,6 +88,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ..atmosphere.laws import effective_radius, is_geodetic
+from . import averaged as _avg
 from . import exact
 from .exact import DELTA, INC, K, P, Q
 from .lift import CONTROLS
@@ -107,6 +109,16 @@ def _scale_height(atmosphere, rp):
     return atmosphere.scale_height(rp)
 
 
+def _perigee_reading(atmosphere, y, rp):
+    """The radius at which ``atmosphere`` is read for the perigee ``rp``: ``rp`` itself, or for
+    a geodetic law the height above the ellipsoid at the perigee's latitude (the drag arc is
+    short where the asymptotics hold), its argument of latitude ``omega = sigma + delta``."""
+    if not is_geodetic(atmosphere):
+        return rp
+    sin_lat = jnp.sin(y[INC]) * jnp.sin(_avg.sigma_of(y) + y[DELTA])
+    return effective_radius(atmosphere, rp, sin_lat)
+
+
 def lambda_p(y, prm):
     """The large parameter ``lambda p = e p / h`` of the expansions, eqs. (1.13), (1.15).
 
@@ -123,7 +135,8 @@ def lambda_p(y, prm):
     """
     e = exact.eccentricity(y)
     p = y[P]
-    return e * p / _scale_height(prm.atmosphere.at(y[exact.TAU]), p / (1.0 + e))
+    atmosphere = prm.atmosphere.at(y[exact.TAU])
+    return e * p / _scale_height(atmosphere, _perigee_reading(atmosphere, y, p / (1.0 + e)))
 
 
 def rates(y, prm, control: str, lateral: bool) -> jnp.ndarray:
@@ -153,9 +166,10 @@ def rates(y, prm, control: str, lateral: bool) -> jnp.ndarray:
     e = jnp.where(ok, e_raw, 0.5)  # any admissible value: the e = 0 branch is discarded
     rp = p / (1.0 + e)
     atmosphere = prm.atmosphere.at(y[exact.TAU])  # the law at the slow time (static: itself)
-    lam = e / _scale_height(atmosphere, rp)
+    rp_law = _perigee_reading(atmosphere, y, rp)
+    lam = e / _scale_height(atmosphere, rp_law)
     lp = lam * p
-    rho2 = atmosphere.density(rp)  # eq. (1.13)
+    rho2 = atmosphere.density(rp_law)  # eq. (1.13)
     a = prm.eps * rho2 * (1.0 - e * e) ** 1.5 / jnp.sqrt(2.0 * jnp.pi * lam)
     cx = prm.cx
     e2 = e * e

@@ -64,6 +64,10 @@ class ObservationWarning(UserWarning):
     epoch with other elements), said so that it does not pass unseen."""
 
 
+ANGLE_COLUMNS = ("i_deg", "argp_deg")
+"""The optional orientation columns of [`Observations`][satdrag_jax.estimation.observations.Observations] (deg)."""
+
+
 class Observations(NamedTuple):
     """Observed mean elements against time, sorted by epoch, one row per distinct epoch.
 
@@ -85,6 +89,9 @@ class Observations(NamedTuple):
         source: where the rows came from (file kind, name, satellite), for reports.
         catalogue: the satellite's catalogue (NORAD) number where the file gives it, else "".
         name: its name where the file gives one (a TLE's name line, OMM's ``OBJECT_NAME``).
+        i_deg, argp_deg: mean inclination and argument of perigee, deg, where the source
+            gives them (TLE, OMM; optional CSV columns), else ``None``: NRLMSIS's heights are
+            geodetic, so the latitudes an orbit passes through move its density.
     """
 
     epoch: np.ndarray
@@ -96,6 +103,8 @@ class Observations(NamedTuple):
     source: str
     catalogue: str = ""
     name: str = ""
+    i_deg: np.ndarray | None = None
+    argp_deg: np.ndarray | None = None
 
     @property
     def has_epochs(self) -> bool:
@@ -115,6 +124,7 @@ class Observations(NamedTuple):
             "a_km": self.a_km.tolist(),
             "hp_km": self.hp_km.tolist(),
             "ha_km": self.ha_km.tolist(),
+            **{k: getattr(self, k).tolist() for k in ANGLE_COLUMNS if getattr(self, k) is not None},
             "source": self.source,
         }
 
@@ -164,7 +174,8 @@ class Observations(NamedTuple):
         if epoch is None and t_days is None:
             raise ObservationError(f"{source}: missing epoch or t_days")
         return assemble(epoch, t_days, e, col("hp_km"), col("a_km"), col("ha_km"), source,
-                         lambda i: f"{source}: row {i}")
+                         lambda i: f"{source}: row {i}", i_deg=col("i_deg"),
+                         argp_deg=col("argp_deg"))
 
 
 # --------------------------------------------------------------------------- CSV files
@@ -184,7 +195,9 @@ def read_csv(path: str | Path) -> Observations:
     - ``hp_km``: perigee altitude above ``R_E_KM``, km;
     - optional ``a_km`` and ``ha_km``: derived where missing (``a_km = (R_E_KM + hp_km) /
       (1 - e)``); where given, they must agree with ``e`` and ``hp_km`` to within
-      [`CSV_CONSISTENCY_KM`][satdrag_jax.estimation.observations.CSV_CONSISTENCY_KM], and are kept as given.
+      [`CSV_CONSISTENCY_KM`][satdrag_jax.estimation.observations.CSV_CONSISTENCY_KM], and are kept as given;
+    - optional ``i_deg`` and ``argp_deg``: mean inclination and argument of perigee, deg
+      (without them an NRLMSIS model reads the orbit as equatorial).
 
     Blank lines and lines starting with ``#`` are skipped.
 
@@ -222,7 +235,8 @@ def read_csv(path: str | Path) -> Observations:
             f"{where_head}: missing {', '.join(missing)} (columns found: {', '.join(names)})"
         )
     time_col = times[0] if times else None
-    float_cols = ["e", "hp_km"] + [c for c in ("a_km", "ha_km", "t_days") if c in names]
+    float_cols = ["e", "hp_km"] + [c for c in ("a_km", "ha_km", "t_days", *ANGLE_COLUMNS)
+                                   if c in names]
     if time_col:
         float_cols = [c for c in float_cols if c != "t_days"]
     index = {c: names.index(c) for c in names}
@@ -255,20 +269,23 @@ def read_csv(path: str | Path) -> Observations:
 
     return assemble(np.array(epochs, dtype="datetime64[us]") if time_col else None,
                      col("t_days"), col("e"), col("hp_km"), col("a_km"), col("ha_km"),
-                     f"CSV {path.name}", lambda i: f"{path}:{line_of[i]}")
+                     f"CSV {path.name}", lambda i: f"{path}:{line_of[i]}",
+                     i_deg=col("i_deg"), argp_deg=col("argp_deg"))
 
 
 def write_csv(obs: Observations, path: str | Path) -> None:
     """Write observations as a CSV that [`read_csv`][satdrag_jax.estimation.observations.read_csv] reads back to the same values.
 
     Columns ``epoch`` (ISO 8601 UTC; omitted when there are no absolute epochs), ``t_days``
-    (days), ``e``, ``a_km``, ``hp_km``, ``ha_km`` (km); floats at full precision (``repr``).
+    (days), ``e``, ``a_km``, ``hp_km``, ``ha_km`` (km), ``i_deg``, ``argp_deg`` (deg) where
+    known; floats at full precision (``repr``).
 
     Args:
         obs: the observations.
         path: the CSV file to write (overwritten).
     """
-    cols = ["t_days", "e", "a_km", "hp_km", "ha_km"]
+    cols = ["t_days", "e", "a_km", "hp_km", "ha_km"] + [
+        c for c in ANGLE_COLUMNS if getattr(obs, c) is not None]
     with_epoch = obs.has_epochs
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f, lineterminator="\n")
@@ -348,11 +365,15 @@ def assemble(
     locate: Callable[[int], str],
     catalogue: str = "",
     name: str = "",
+    i_deg: np.ndarray | None = None,
+    argp_deg: np.ndarray | None = None,
 ) -> Observations:
     """Validate, complete (a, hp, ha from each other), sort by time and drop repeated epochs.
 
     Either ``hp_km`` or ``a_km`` must be given; ``locate(i)`` names row ``i`` in messages.
     """
+    for i in np.flatnonzero(~((i_deg >= 0.0) & (i_deg <= 180.0))) if i_deg is not None else ():
+        raise ObservationError(f"{locate(i)}: i_deg = {float(i_deg[i])!r} is outside 0 to 180")
     for i in np.flatnonzero(~((e >= 0.0) & (e < 1.0))):
         raise ObservationError(f"{locate(i)}: e = {float(e[i])!r} is outside [0, 1)")
     if hp_km is not None:
@@ -408,6 +429,8 @@ def assemble(
         source=source,
         catalogue=catalogue,
         name=name,
+        i_deg=None if i_deg is None else np.asarray(i_deg[keep], dtype=np.float64),
+        argp_deg=None if argp_deg is None else np.asarray(argp_deg[keep], dtype=np.float64),
     )
 
 

@@ -4,6 +4,7 @@ JSON, one satellite's history or many satellites' records in one file."""
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +64,8 @@ def _omm_epoch(text: str) -> str:
 
 
 def _omm_rows(path: Path, problems: list | None = None) -> list[tuple]:
-    """Each record of an OMM file read: ``(catalogue, name, k, epoch, e, a_km)``, ``k`` its
+    """Each record of an OMM file read: ``(catalogue, name, k, epoch, e, a_km, i_deg,
+    argp_deg)``, ``k`` its
     number (1-based). With ``problems`` a bad record is left out and ``(catalogue or None,
     message)`` appended there; otherwise it raises."""
     from sgp4 import omm
@@ -95,7 +97,8 @@ def _omm_rows(path: Path, problems: list | None = None) -> list[tuple]:
             problems.append((cat, str(exc)))
             continue
         name = (rec.get("OBJECT_NAME") or "").strip()
-        out.append((cat, name, k, epoch, sat.ecco, sat.a * sat.radiusearthkm))
+        out.append((cat, name, k, epoch, sat.ecco, sat.a * sat.radiusearthkm,
+                    math.degrees(sat.inclo), math.degrees(sat.argpo)))
     return out
 
 
@@ -105,7 +108,8 @@ def _history(path: Path, rows: list[tuple]) -> Observations:
     return assemble(np.array([r[3] for r in rows], dtype="datetime64[us]"), None,
                     np.array([r[4] for r in rows]), None, np.array([r[5] for r in rows]), None,
                     f"OMM {path.name}: catalogue {cat}" + (f" ({name})" if name else ""),
-                    lambda k: f"{path}: record {rows[k][2]}", cat, name)
+                    lambda k: f"{path}: record {rows[k][2]}", cat, name,
+                    np.array([r[6] for r in rows]), np.array([r[7] for r in rows]))
 
 
 def read_omm(path: str | Path) -> Observations:

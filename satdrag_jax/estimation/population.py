@@ -33,6 +33,7 @@ import numpy as np
 from jax import lax
 
 from ..atmosphere.correction import CorrectionTerm, height_weights
+from ..atmosphere.laws import geodetic
 from ..atmosphere.msis_activity import ActivityTables, MsisActivity
 from ..constants import R_E_KM, hours_to_tau
 from ..dynamics import exact
@@ -106,6 +107,8 @@ class ObjectData(NamedTuple):
     Attributes:
         start: its first set's time, days after 00:00 UT of day 0.
         e0: its eccentricity there (held).
+        i_deg, argp_deg: its inclination and argument of perigee there, deg (held): NRLMSIS
+            is read at geodetic heights.
         a_ref: the first set's mean semi-major axis, km (``a0 = a_ref + da``).
         grid: the step ends, days after the start (0, the day centres, the last set),
             padded with the last.
@@ -117,6 +120,8 @@ class ObjectData(NamedTuple):
 
     start: jnp.ndarray
     e0: jnp.ndarray
+    i_deg: jnp.ndarray
+    argp_deg: jnp.ndarray
     a_ref: jnp.ndarray
     grid: jnp.ndarray
     cell: jnp.ndarray
@@ -195,8 +200,10 @@ def _base(shared: Shared, obj: ObjectData, ln_b, da, d):
 
     a0 = obj.a_ref + da
     values = {**fixed, "orbit.e0": obj.e0, "orbit.hp0_km": a0 * (1.0 - obj.e0) - R_E_KM,
+              "orbit.i0_deg": obj.i_deg, "orbit.sigma0_deg": obj.argp_deg,
               "vehicle.eps": eps(ln_b)}
-    return config, build(values, config)._replace(atmosphere=law), law, eps
+    prm = build(values, config)._replace(atmosphere=geodetic(law, DRAG_RADIUS_KM))
+    return config, prm, law, eps
 
 
 def _stepper(config, prm, law, eps, d, shared):
@@ -209,7 +216,7 @@ def _stepper(config, prm, law, eps, d, shared):
         d_full = lax.dynamic_update_slice(d, block, (cell.astype(jnp.int32),
                                                      jnp.zeros((), jnp.int32)))
         law_s = law._replace(correction=CorrectionTerm(d_full, shared.weights, shared.slopes))
-        p = prm._replace(eps=eps(ln_b), atmosphere=law_s)
+        p = prm._replace(eps=eps(ln_b), atmosphere=geodetic(law_s, DRAG_RADIUS_KM))
         return slow.averaged_rates(config, p, QUADRATURE_NODES)
 
     def a_rate(rates, y):
@@ -417,7 +424,9 @@ def population(histories, start, end) -> Population:
         if t.size > MAX_SETS:
             idx = np.unique(np.linspace(0, t.size - 1, MAX_SETS).round().astype(int))
             t, a, e = t[idx], a[idx], e[idx]
-        rows.append(_object(t, a, e, n_days))
+        first = np.flatnonzero(keep)[0]
+        angles = tuple(0.0 if v is None else float(v[first]) for v in (ob.i_deg, ob.argp_deg))
+        rows.append(_object(t, a, e, angles, n_days))
         cats.append(h.catalogue)
         names.append(h.name)
         sets.append(t.size)
@@ -439,12 +448,13 @@ def as_date(d):
     return datetime.date.fromisoformat(str(d)[:10])
 
 
-def _object(t, a, e, n_days) -> ObjectData:
+def _object(t, a, e, angles, n_days) -> ObjectData:
     start = float(t[0])
     rel = t - start
     grid, cell, at, theta = object_grid(start, rel, n_days, 2 * n_days + 2)
     pad = MAX_SETS - rel.size
-    return ObjectData(np.float64(start), np.float64(e[0]), np.float64(a[0]), grid, cell,
+    return ObjectData(np.float64(start), np.float64(e[0]), *map(np.float64, angles),
+                      np.float64(a[0]), grid, cell,
                       np.concatenate([at, np.full(pad, at[-1])]),
                       np.concatenate([theta, np.full(pad, theta[-1])]),
                       np.concatenate([a, np.full(pad, a[-1])]),

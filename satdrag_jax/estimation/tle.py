@@ -28,7 +28,8 @@ TLE_SUFFIXES = (".tle", ".txt")
 
 class TleSet(NamedTuple):
     """One element set as read: its catalogue number, the name line before it (or ""), the
-    line number of its line 1, its epoch, mean eccentricity and Brouwer semi-major axis (km)."""
+    line number of its line 1, its epoch, mean eccentricity, Brouwer semi-major axis (km),
+    inclination and argument of perigee (deg)."""
 
     catalogue: str
     name: str
@@ -36,6 +37,8 @@ class TleSet(NamedTuple):
     epoch: np.datetime64
     e: float
     a_km: float
+    i_deg: float = math.nan
+    argp_deg: float = math.nan
 
 
 def tle_sets(path: str | Path, *, checksum: str = "error", problems: list | None = None):
@@ -125,7 +128,8 @@ def _one_set(path: Path, lines, i: int, name: str, checksum: str) -> TleSet:
         raise ObservationError(f"{path}:{n2}: eccentricity {sat.ecco} is outside [0, 1)")
     if not (sat.a > 0.0 and math.isfinite(sat.a)):
         raise ObservationError(f"{path}:{n2}: mean motion gives semi-major axis {sat.a}")
-    return TleSet(cat1, name, n, _tle_epoch(s[18:32]), sat.ecco, sat.a * sat.radiusearthkm)
+    return TleSet(cat1, name, n, _tle_epoch(s[18:32]), sat.ecco, sat.a * sat.radiusearthkm,
+                  math.degrees(sat.inclo), math.degrees(sat.argpo))
 
 
 def history_of(path: Path, sets: list[TleSet]) -> Observations:
@@ -135,7 +139,8 @@ def history_of(path: Path, sets: list[TleSet]) -> Observations:
     label = f"TLE {path.name}: catalogue {cat}" + (f" ({name})" if name else "")
     return assemble(np.array([s.epoch for s in sets], dtype="datetime64[us]"), None,
                     np.array([s.e for s in sets]), None, np.array([s.a_km for s in sets]), None,
-                    label, lambda k: f"{path}:{sets[k].line}: set {k + 1}", cat, name)
+                    label, lambda k: f"{path}:{sets[k].line}: set {k + 1}", cat, name,
+                    np.array([s.i_deg for s in sets]), np.array([s.argp_deg for s in sets]))
 
 
 def read_tle_objects(path: str | Path, *, checksum: str = "error") -> list[Observations]:

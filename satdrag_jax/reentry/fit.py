@@ -28,6 +28,7 @@ from .model import (
     decay_function,
     device_count,
     grid_function,
+    orbit_shape,
     steps_function,
 )
 
@@ -74,12 +75,12 @@ class BallisticFit(NamedTuple):
 
 @functools.lru_cache(maxsize=4)
 def residual_function(rtol: float = 1e-7):
-    """``r(x, e0, inputs, start, t, a_obs, w, grid, a_ref)``: the weighted misfit (km) of the
+    """``r(x, orbit, inputs, start, t, a_obs, w, grid, a_ref)``: the weighted misfit (km) of the
     mean semi-major axis at the sets, ``x = (ln B, a0 - a_ref)``."""
     decay = grid_function(rtol)
 
-    def residual(x, e0, inputs, start, t, a_obs, w, grid, a_ref):
-        a, _, _ = decay(x[0], a_ref + x[1], e0, inputs, start, t, grid)
+    def residual(x, orbit, inputs, start, t, a_obs, w, grid, a_ref):
+        a, _, _ = decay(x[0], a_ref + x[1], orbit, inputs, start, t, grid)
         return w * (a - a_obs)
 
     return residual
@@ -93,7 +94,7 @@ def _thin(t, a):
     return t, a
 
 
-def scan_ln_b(t, a, e0, inputs, start, ln_b_range) -> float:
+def scan_ln_b(t, a, orbit, inputs, start, ln_b_range) -> float:
     """The ``ln B`` of least misfit of a [`FIT_LANES`][satdrag_jax.reentry.model.FIT_LANES]-point scan over ``ln_b_range``, the
     orbit started at the first set's ``a``."""
     d = device_count()
@@ -102,7 +103,7 @@ def scan_ln_b(t, a, e0, inputs, start, ln_b_range) -> float:
     ts, a_obs, w = _padded(t, a)
     f107, f107a, ap, phase0, tables, correction = inputs
     members = tuple(jnp.broadcast_to(jnp.asarray(v), (lanes, np.size(v))) for v in (f107, f107a, ap))
-    am, _, _, _ = batch_function(False)(jnp.asarray(grid), jnp.full(lanes, a[0]), e0,
+    am, _, _, _ = batch_function(False)(jnp.asarray(grid), jnp.full(lanes, a[0]), orbit,
                                         (*members, phase0, tables, correction), start,
                                         jnp.asarray(ts),
                                         float(ts[-1]) + 0.01)
@@ -121,13 +122,14 @@ def _padded(t, a):
     return ts, a_obs, (np.arange(FIT_SAMPLES) < n).astype(np.float64)
 
 
-def fit_ballistic(t, a, e0, inputs, start, x0=None, ln_b_range=None,
+def fit_ballistic(t, a, orbit, inputs, start, x0=None, ln_b_range=None,
                   rtol: float = 1e-7) -> BallisticFit:
     """Fit ``(ln B, a0)`` to the mean semi-major axis ``a`` (km) of sets at ``t`` (days).
 
     Args:
         t, a: the sets' times (days, increasing) and mean semi-major axes (km).
-        e0: the eccentricity, held.
+        orbit: ``(e0, i_deg, argp_deg)``, the eccentricity at the first set, the inclination
+            and the argument of perigee ([`orbit_shape`][satdrag_jax.reentry.model.orbit_shape]); ``e`` evolves, the angles are held.
         inputs: NRLMSIS's daily inputs ``(f107, f107a, ap, phase0, tables, correction)`` (see
             [`decay_function`][satdrag_jax.reentry.model.decay_function]).
         start: the first set's time, days after 00:00 UT of the inputs' day 0.
@@ -140,19 +142,20 @@ def fit_ballistic(t, a, e0, inputs, start, x0=None, ln_b_range=None,
         A [`BallisticFit`][satdrag_jax.reentry.fit.BallisticFit].
     """
     t, a = _thin(np.asarray(t, dtype=np.float64), np.asarray(a, dtype=np.float64))
+    orbit = orbit_shape(*orbit)
     n = t.size
     ts, a_obs, w = _padded(t, a)
     inputs_j = (*(jnp.asarray(v, dtype=jnp.float64) for v in inputs[:4]), *inputs[4:])
     if x0 is None:
         rng = LN_B_RANGE if ln_b_range is None else ln_b_range
-        x0 = (scan_ln_b(t, a, e0, inputs, start, rng), float(a[0]))
+        x0 = (scan_ln_b(t, a, orbit, inputs, start, rng), float(a[0]))
     a_ref = float(a[0])
     span = float(ts[-1])
-    ends = np.asarray(steps_function(rtol)(x0[0], x0[1], e0, inputs_j, start, span + 0.01))
+    ends = np.asarray(steps_function(rtol)(x0[0], x0[1], orbit, inputs_j, start, span + 0.01))
     ends = ends[np.isfinite(ends) & (ends < span)]
     grid = np.union1d(np.concatenate([[0.0], ts[:n]]), ends)
     grid = padded_grid(grid, max(GRID_POINTS, grid_size(grid.size)))
-    args = (jnp.asarray(e0), inputs_j, jnp.asarray(start), jnp.asarray(ts), jnp.asarray(a_obs),
+    args = (orbit, inputs_j, jnp.asarray(start), jnp.asarray(ts), jnp.asarray(a_obs),
             jnp.asarray(w), jnp.asarray(grid), jnp.asarray(a_ref))
     res = least_squares(residual_function(rtol), jnp.asarray([x0[0], x0[1] - a_ref]), args=args,
                         max_iter=50, tol=FIT_TOL)
@@ -162,15 +165,15 @@ def fit_ballistic(t, a, e0, inputs, start, x0=None, ln_b_range=None,
     s2 = float(r @ r) / max(n - 2, 1)
     cov = s2 * np.linalg.pinv(jac.T @ jac)
     rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if n > 4 and np.std(r) > 0 else 0.0
-    check = _adaptive_check(x, e0, inputs_j, start, ts, n, a_obs + np.asarray(res.residual), rtol)
+    check = _adaptive_check(x, orbit, inputs_j, start, ts, n, a_obs + np.asarray(res.residual), rtol)
     return BallisticFit(x, cov, float(np.sqrt(s2)), float(np.clip(rho, 0.0, 0.98)), n,
                         res.iterations, res.stopped_by, check)
 
 
-def _adaptive_check(x, e0, inputs, start, ts, n, a_grid, rtol) -> float:
+def _adaptive_check(x, orbit, inputs, start, ts, n, a_grid, rtol) -> float:
     """The largest change (m) of the model at the sets when re-solved with adaptive steps."""
     f = _adaptive(float(rtol))
-    a, _, _, _ = f(x[0], x[1], e0, inputs, start, jnp.asarray(ts), float(ts[-1]) + 0.01)
+    a, _, _, _ = f(x[0], x[1], orbit, inputs, start, jnp.asarray(ts), float(ts[-1]) + 0.01)
     a = np.asarray(a)[:n]
     return float(np.nanmax(np.abs(a - a_grid[:n]))) * 1e3 if np.isfinite(a).any() else np.nan
 

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..atmosphere.laws import geodetic
 from ..atmosphere.msis import msis_flux_nodes
 from ..atmosphere.msis_activity import MSIS_DAILY_RANGE, MsisActivity, msis_activity_tables
 from ..constants import R_E_KM, hours_to_tau
@@ -68,17 +69,26 @@ def _prepared(rtol: float):
     return p.config, {k: jnp.asarray(v) for k, v in p.fixed.items()}
 
 
-def _params(config, fixed, ln_b, a0, e0, inputs, start, stop_days):
+def orbit_shape(e0, i_deg=0.0, argp_deg=0.0):
+    """The ``orbit`` argument of the decay functions: ``(e0, i_deg, argp_deg)`` as float64
+    arrays, the mean eccentricity at the start, the inclination and the argument of perigee
+    (deg). NRLMSIS is read at geodetic heights, so the latitudes an orbit passes through move
+    its density; ``i_deg = 0`` reads it on the equator."""
+    return tuple(jnp.asarray(v, dtype=jnp.float64) for v in (e0, i_deg, argp_deg))
+
+
+def _params(config, fixed, ln_b, a0, orbit, inputs, start, stop_days):
     """The built parameters of one decay: NRLMSIS with the daily ``inputs`` ``(f107, f107a,
-    ap, phase0, tables, correction)`` from ``start`` (days after 00:00 UT of day 0), ``ln B``,
-    the orbit."""
+    ap, phase0, tables, correction)`` from ``start`` (days after 00:00 UT of day 0), read at
+    geodetic heights, ``ln B``, the ``orbit`` ([`orbit_shape`][satdrag_jax.reentry.model.orbit_shape])."""
     f107, f107a, ap, phase0, tables, correction = inputs
+    e0, i_deg, argp_deg = orbit
     law, ln_rho1 = MsisActivity.from_tables(tables, f107, f107a, ap, phase0, DRAG_RADIUS_KM,
                                             start, correction=correction)
     eps = jnp.exp(ln_rho1 + ln_b) * DRAG_RADIUS_KM * 1e3 / 2.0
     values = {**fixed, "orbit.e0": e0, "orbit.hp0_km": a0 * (1.0 - e0) - R_E_KM,
-              "vehicle.eps": eps, "stop.days": jnp.asarray(stop_days, dtype=jnp.float64)}
-    return build(values, config)._replace(atmosphere=law)
+              "orbit.i0_deg": i_deg, "orbit.sigma0_deg": argp_deg, "vehicle.eps": eps, "stop.days": jnp.asarray(stop_days, dtype=jnp.float64)}
+    return build(values, config)._replace(atmosphere=geodetic(law, DRAG_RADIUS_KM))
 
 
 def _tau(days):
@@ -86,11 +96,13 @@ def _tau(days):
 
 
 def decay_function(rtol: float = 1e-7):
-    """``f(ln_b, a0, e0, inputs, start, t, stop_days) -> (a, e, t_end, reentered)``, traceable.
+    """``f(ln_b, a0, orbit, inputs, start, t, stop_days) -> (a, e, t_end, reentered)``, traceable.
 
     Args (of ``f``):
         ln_b: ``ln B``, B the ballistic coefficient ``Cd A / m`` in m^2/kg.
-        a0, e0: mean semi-major axis (km) and eccentricity at the start.
+        a0: mean semi-major axis (km) at the start.
+        orbit: ``(e0, i_deg, argp_deg)``, [`orbit_shape`][satdrag_jax.reentry.model.orbit_shape]: the eccentricity at the start, the
+            inclination and argument of perigee (held: the model has no J2 or lateral force).
         inputs: ``(f107, f107a, ap, phase0, tables, correction)``: NRLMSIS's daily inputs
             from 00:00 UT of day 0, ``(k,)`` each (held beyond), the phase of the year then
             ([`ActivitySeries`][satdrag_jax.atmosphere.activity.ActivitySeries], [`day_of_year_phase`][satdrag_jax.atmosphere.msis_activity.day_of_year_phase]),
@@ -106,8 +118,8 @@ def decay_function(rtol: float = 1e-7):
     """
     config, fixed = _prepared(float(rtol))
 
-    def f(ln_b, a0, e0, inputs, start, t, stop_days):
-        prm = _params(config, fixed, ln_b, a0, e0, inputs, start, stop_days)
+    def f(ln_b, a0, orbit, inputs, start, t, stop_days):
+        prm = _params(config, fixed, ln_b, a0, orbit, inputs, start, stop_days)
         out = solve_params(prm, config, "averaged", 0, _tau(t))
         h = out.history
         a = h["p_km"] / (1.0 - h["e"] ** 2)
@@ -118,7 +130,7 @@ def decay_function(rtol: float = 1e-7):
 
 
 def steps_function(rtol: float = 1e-7):
-    """Jitted ``f(ln_b, a0, e0, inputs, start, stop_days) -> step ends`` (days after the start,
+    """Jitted ``f(ln_b, a0, orbit, inputs, start, stop_days) -> step ends`` (days after the start,
     NaN-padded to [`STEP_RECORD`][satdrag_jax.reentry.model.STEP_RECORD]): the adaptive solver's accepted steps of the decay of
     [`decay_function`][satdrag_jax.reentry.model.decay_function], from which a fit's grid is chosen."""
     return _steps(float(rtol))
@@ -128,8 +140,8 @@ def steps_function(rtol: float = 1e-7):
 def _steps(rtol: float):
     config, fixed = _prepared(rtol)
 
-    def f(ln_b, a0, e0, inputs, start, stop_days):
-        prm = _params(config, fixed, ln_b, a0, e0, inputs, start, stop_days)
+    def f(ln_b, a0, orbit, inputs, start, stop_days):
+        prm = _params(config, fixed, ln_b, a0, orbit, inputs, start, stop_days)
         final = slow.propagate(prm, config, slow_rates(prm, config, "averaged"),
                                record_steps=STEP_RECORD)
         return final.step_ends / _tau(1.0)
@@ -138,14 +150,14 @@ def _steps(rtol: float):
 
 
 def grid_function(rtol: float = 1e-7):
-    """``f(ln_b, a0, e0, inputs, start, t, grid) -> (a, t_end, reentered)``, traceable: the
+    """``f(ln_b, a0, orbit, inputs, start, t, grid) -> (a, t_end, reentered)``, traceable: the
     decay of [`decay_function`][satdrag_jax.reentry.model.decay_function] on the fixed step ends ``grid`` (days after the start,
     holding ``t``, padded with its last point), ``a`` at ``t`` held at its final value after a
     re-entry: smooth in ``ln_b`` and ``a0`` (the steps do not move with them), for a fit."""
     config, fixed = _prepared(float(rtol))
 
-    def f(ln_b, a0, e0, inputs, start, t, grid):
-        prm = _params(config, fixed, ln_b, a0, e0, inputs, start, grid[-1] + 1.0)
+    def f(ln_b, a0, orbit, inputs, start, t, grid):
+        prm = _params(config, fixed, ln_b, a0, orbit, inputs, start, grid[-1] + 1.0)
         out = solve_params(prm, config, "averaged", 0, _tau(t), _tau(grid))
         h = out.history
         a = jnp.where(jnp.isnan(h["e"]), out.p_km / (1.0 - out.e ** 2),
@@ -167,7 +179,7 @@ def batch_function(shared_start_orbit: bool, rtol: float = 1e-7):
 
     ``ln_b`` and the daily inputs vary per member (the phase of the year is shared); ``a0``
     too unless ``shared_start_orbit`` (the ensemble: every member starts from the fitted
-    orbit); ``e0``, ``start``, ``t`` and ``stop_days`` are shared. Compiled once per shape.
+    orbit); ``orbit``, ``start``, ``t`` and ``stop_days`` are shared. Compiled once per shape.
     """
     axes = (0, None if shared_start_orbit else 0, None, (0, 0, 0, None, None, None), None, None,
             None)

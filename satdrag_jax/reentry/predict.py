@@ -58,6 +58,7 @@ from .model import (
     batch_function,
     decay_function,
     device_count,
+    orbit_shape,
 )
 
 BASE_WINDOW_DAYS = 30.0
@@ -275,7 +276,7 @@ def _decay_quantiles(dates, a, e) -> dict:
     return out
 
 
-def _run_ensemble(sw, series: ActivitySeries, seed_rng, ln_b, a1, e1, start, stop_days, say,
+def _run_ensemble(sw, series: ActivitySeries, seed_rng, ln_b, a1, orbit1, start, stop_days, say,
                   correction=None, samples=None, spread=True):
     """Each member's re-entry time after ``start`` (days) and whether it re-entered, run in
     chunks of ``_chunk_members`` members, each padded to that size: one compiled shape, and
@@ -302,7 +303,7 @@ def _run_ensemble(sw, series: ActivitySeries, seed_rng, ln_b, a1, e1, start, sto
         pad = size - k  # the last chunk padded with its last member
         f, fa, ap = (np.pad(v, ((0, pad), (0, 0)), mode="edge") for v in (f, fa, ap))
         idx = np.arange(lo, lo + size).clip(max=n - 1)
-        out = fn(jnp.asarray(ln_b[idx]), a1, e1,
+        out = fn(jnp.asarray(ln_b[idx]), a1, orbit1,
                  _inputs(series, *map(jnp.asarray, (f, fa, ap)), correction=correction),
                  start, jnp.asarray(ts), stop_days)
         ends[lo:lo + k], hit[lo:lo + k] = np.asarray(out[2])[:k], np.asarray(out[3])[:k]
@@ -409,6 +410,8 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
     sw.check_current(as_of_date, f"as-of {as_of_date}", allow_stale)
     keep = t_all <= t_as_of + 1e-9
     t, a, e, hp = t_all[keep], obs.a_km[keep], obs.e[keep], obs.hp_km[keep]
+    # the orientation NRLMSIS's geodetic heights need (an equatorial reading without it)
+    inc, argp = (np.zeros_like(e) if v is None else v[keep] for v in (obs.i_deg, obs.argp_deg))
     out = ReentryPrediction("insufficient_data", as_of_t, n=int(n))
     if t.size < MIN_SETS:
         out.message = (f"{t.size} sets up to the as-of date; at least {MIN_SETS} are needed: "
@@ -445,11 +448,14 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
     n_days = _pad(int(np.ceil(t_as_of - day0)) + 120)
     series = activity_series(sw, day0 + _ORDINAL_1970, n_days, as_of=known_on)
 
+    def orbit_at(i, e_i=None):
+        return orbit_shape(e[i] if e_i is None else e_i, inc[i], argp[i])
+
     def fitted(idx, x0=None):
-        e0 = float(e[idx[0]])
+        orbit = orbit_at(idx[0])
         inputs = _inputs(series, correction=corr)
-        fit = fit_ballistic(t[idx], a[idx], e0, inputs, t[idx[0]] - day0, x0, LN_B_RANGE)
-        _, _, t_end, hit = _central(fit.x, e0, inputs, t[idx[0]] - day0, horizon)
+        fit = fit_ballistic(t[idx], a[idx], orbit, inputs, t[idx[0]] - day0, x0, LN_B_RANGE)
+        _, _, t_end, hit = _central(fit.x, orbit, inputs, t[idx[0]] - day0, horizon)
         return fit, t[idx[0]] + t_end, hit
 
     say(f"fitting the last {BASE_WINDOW_DAYS:g} days ({first_fit.size} sets)")
@@ -476,6 +482,7 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
         "ln_b_spread": float(ln_b_spread),
         "a0_km": float(x[1]),
         "e0": float(e[final[0]]),
+        "i_deg": float(inc[final[0]]),
         "rms_m": 1e3 * fit.rms_km,
         "residual_lag1_correlation": rho,
         "iterations": fit.iterations,
@@ -488,7 +495,8 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
         "f107_as_of": float(series.f107[known][-1]),
         "f107_81d_as_of": float(series.f107a[known][-1]),
         "ap_81d_as_of": float(np.mean(series.ap[known][-81:])),
-        "density": "NRLMSIS 2.1 global mean, daily F10.7, 81-day mean and Ap, the season"
+        "density": "NRLMSIS 2.1 global mean at geodetic heights, daily F10.7, 81-day mean "
+                   "and Ap, the season"
                    + ("" if corr is None else f", times the density correction of "
                       f"{corr.day0} to {corr.last_day}"),
         "space_weather": sw.describe(),
@@ -512,17 +520,17 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
     future = remaining if reentered else horizon
     n_days = _pad(int(np.ceil(t_as_of - day0 + min(horizon, 2.0 * future + 30.0))) + 2)
     series = activity_series(sw, day0 + _ORDINAL_1970, n_days, as_of=known_on)
-    e_fit = float(e[final[0]])
-    a_fit, e_at, _, _ = _central(x, e_fit, _inputs(series, correction=corr), t[final[0]] - day0,
+    a_fit, e_at, _, _ = _central(x, orbit_at(final[0]), _inputs(series, correction=corr),
+                                 t[final[0]] - day0,
                                  horizon,
                                  t[final] - t[final[0]])
-    a1, e1 = float(a_fit[-1]), float(e_at[-1])
+    a1, orbit1 = float(a_fit[-1]), orbit_at(final[0], float(e_at[-1]))
     rng = np.random.default_rng(seed)
     sd = float(np.hypot(ln_b_spread, sd_fit))
     ln_b = x[0] + sd * rng.standard_normal(int(n))
     futures_rng = np.random.default_rng([seed, 1])
     samples = np.array([float(days_since_unix(b)) - t1 for b in decay_t])
-    ends, hit, a_at, e_at = _run_ensemble(sw, series, futures_rng, ln_b, a1, e1, t1 - day0,
+    ends, hit, a_at, e_at = _run_ensemble(sw, series, futures_rng, ln_b, a1, orbit1, t1 - day0,
                                           horizon - (t1 - t_as_of), say, corr, samples,
                                           spread=future_activity == "forecast")
     out.decay_at = _decay_quantiles(decay_t, a_at, e_at)
@@ -544,7 +552,7 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
     if plot_data:
         m = min(int(n), 200) // device_count() * device_count()  # the fan's members
         paths = activity_futures(sw, series, m, np.random.default_rng([seed, 1]))
-        out.plot_data = _plot_data(obs, keep, final, free, t_as_of, ln_b[:m], a1, e1,
+        out.plot_data = _plot_data(obs, keep, final, free, t_as_of, ln_b[:m], a1, orbit1,
                                    _inputs(series, *map(jnp.asarray, paths), correction=corr),
                                    t1, day0,
                                    members, horizon)
@@ -574,12 +582,12 @@ def _correction(correction, first_day: int):
     return corr
 
 
-def _central(x, e0, inputs, start, horizon, t=None):
+def _central(x, orbit, inputs, start, horizon, t=None):
     """The fitted decay from ``start``: ``a`` and ``e`` at ``t`` (days after it), the time of
     re-entry after ``start`` (``horizon`` if none) and whether it re-entered."""
     t = np.zeros(2) if t is None else np.asarray(t, dtype=np.float64)
     inputs = (*(jnp.asarray(v) for v in inputs[:4]), *inputs[4:])
-    a, e, t_end, hit = _decay()(x[0], x[1], e0, inputs, start, jnp.asarray(t), horizon)
+    a, e, t_end, hit = _decay()(x[0], x[1], orbit, inputs, start, jnp.asarray(t), horizon)
     return np.asarray(a), np.asarray(e), float(t_end), bool(hit)
 
 
@@ -601,12 +609,12 @@ def _pad(n_days: int) -> int:
     return int(-(-n_days // 256) * 256)
 
 
-def _plot_data(obs, keep, final, free, t_as_of, ln_b, a1, e1, inputs, t1, day0, members,
+def _plot_data(obs, keep, final, free, t_as_of, ln_b, a1, orbit1, inputs, t1, day0, members,
                horizon):
     end = t_as_of + float(np.nanquantile(np.where(np.isfinite(members), members, np.nan), 0.99)
                           if np.isfinite(members).any() else horizon)
     grid = np.linspace(0.0, max(end - t1, 0.1) * 1.02, 160)
-    a, e, _, _ = batch_function(True, ENSEMBLE_RTOL)(jnp.asarray(ln_b), a1, e1, inputs,
+    a, e, _, _ = batch_function(True, ENSEMBLE_RTOL)(jnp.asarray(ln_b), a1, orbit1, inputs,
                                                      t1 - day0, jnp.asarray(grid), horizon)
     hp = np.asarray(a) * (1.0 - np.asarray(e)) - R_E_KM
     t_obs = days_since_unix(obs.epoch[keep])
