@@ -269,6 +269,48 @@ def test_no_look_ahead(capsys, tmp_path):
     assert lo <= truth <= hi
 
 
+def thinned(obs, as_of, every=12.0, last=15.0):
+    """``obs`` with one set every ``every`` days, the last ``last`` days before ``as_of``."""
+    t = days_since_unix(obs.epoch)
+    keep, mark = [], float(days_since_unix(parse_utc(as_of))) - last
+    for k in range(t.size - 1, -1, -1):
+        if t[k] <= mark:
+            keep.append(k)
+            mark = t[k] - every
+    keep = np.array(sorted(keep))
+    return sd.Observations(*(np.asarray(c)[keep] if isinstance(c, np.ndarray) else c
+                             for c in obs))
+
+
+@needs_data
+@pytest.mark.slow
+def test_stale_sets_give_a_flagged_prediction_whose_window_carries_the_gap(capsys):
+    """Tiangong 1 with a set every 12 days, 30 days before re-entry, the last 15 days old
+    (a 30-day prediction is made from one within 10): it is predicted from that set, flagged,
+    and the window holds the re-entry."""
+    obs = sd.load_observations(REENTRY / "37820_tiangong1.tle")
+    truth = np.datetime64("2018-04-02T00:16")
+    as_of = "2018-03-03T00:16:00Z"
+    thin = thinned(obs, as_of)
+    r = predict_reentry(thin, as_of=as_of, n=100, space_weather=SW)
+    assert r.status == "predicted", r.message
+    assert r.stale_days == pytest.approx(15.0, abs=0.5)
+    assert r.message.startswith("stale:") and "days before the as-of date" in r.message
+    assert r.to_dict()["stale_days"] == pytest.approx(r.stale_days, abs=0.01)
+    assert r.reentry[0] <= truth <= r.reentry[2]
+
+
+@needs_data
+@pytest.mark.nightly
+def test_stale_sets_after_the_fitted_re_entry_are_refused():
+    """As of two months after the last (stale) set, after the fitted decay comes down: the
+    object may already have re-entered, and there is no date (about 100 s: nightly)."""
+    obs = sd.load_observations(REENTRY / "37820_tiangong1.tle")
+    thin = thinned(obs, "2018-03-03T00:16:00Z")
+    late = predict_reentry(thin, as_of="2018-06-01T00:00:00Z", n=20, space_weather=SW)
+    assert late.status == "insufficient_data" and "may already have re-entered" in late.message
+
+
 # --- as-of dates the data cannot answer --------------------------------------------------------
 
 def write_history(path, start="2001-01-01", days=20.0):

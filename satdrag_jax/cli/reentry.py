@@ -66,7 +66,8 @@ def reentry_summary(rep: dict, plot: str | None = None) -> str:
             lines.append(f"  on {when}   mean a {a['p50']:.2f} km (5-95 %: {a['p5']:.2f} to "
                          f"{a['p95']:.2f}), perigee {hp['p50']:.1f} km")
     if rep["message"]:
-        lines.append(f"  why                      {rep['message']}")
+        label = "stale sets" if rep.get("stale_days") else "why"
+        lines.append(f"  {label:<24s} {rep['message']}")
     if used["count"]:
         lines.append(f"  sets fitted              {used['count']}, {used['first_utc']} to "
                      f"{used['last_utc']}: {_which_sets(used['count'], fit)}")

@@ -111,7 +111,11 @@ class ReentryPrediction:
             mean semi-major axis and perigee height at each asked date (a member already down
             counts at the re-entry height).
         members: each member's re-entry time, days after the as-of time (``inf``: beyond).
-        message: why there is no date, where there is none.
+        message: why there is no date, where there is none; for a stale prediction, what
+            the gap means.
+        stale_days: how far the last set lies before the as-of date, days, where that is more
+            than a prediction of this reach is normally made from (the ensemble then starts at
+            the last set, so its window carries the gap), else 0.
         wall_s: seconds the prediction took.
         plot_data: what [`plot_reentry`][satdrag_jax.plotting.reentry.plot_reentry] draws (observed decay, member histories).
     """
@@ -128,6 +132,7 @@ class ReentryPrediction:
     decay_at: dict = dataclasses.field(default_factory=dict)
     members: np.ndarray | None = None
     message: str = ""
+    stale_days: float = 0.0
     wall_s: float = 0.0
     plot_data: dict | None = None
 
@@ -149,6 +154,7 @@ class ReentryPrediction:
             "manoeuvres_utc": [iso_utc(m) for m in self.manoeuvres],
             "fit": self.fit,
             "message": self.message,
+            "stale_days": round(float(self.stale_days), 2),
             "wall_s": round(self.wall_s, 2),
         }
 
@@ -508,11 +514,20 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
         return _finish(out, wall0)
     remaining = t_end - t_as_of
     recent = max(3.0, remaining / 3.0) if reentered else 3.0
-    if t_as_of - t[-1] > recent and reentered:
-        out.message = (f"the last set ({iso_utc(obs.epoch[keep][-1])}) is {t_as_of - t[-1]:.1f} days "
-                       f"before the as-of date: a prediction {remaining:.1f} days ahead needs one "
-                       f"within {recent:.1f} days")
-        return _finish(out, wall0)
+    gap = t_as_of - t[-1]
+    if gap > recent and reentered:
+        if remaining <= 0.0:
+            out.message = (f"the last set ({iso_utc(obs.epoch[keep][-1])}) is {gap:.1f} days "
+                           f"before the as-of date, and the decay fitted to the sets comes down "
+                           f"{-remaining:.1f} days before it: the object may already have "
+                           "re-entered")
+            return _finish(out, wall0)
+        # Predicted from the last set all the same: the ensemble starts there, so its spread
+        # grows over the gap as over the rest of the way down.
+        out.stale_days = gap
+        out.message = (f"stale: the last set ({iso_utc(obs.epoch[keep][-1])}) is {gap:.1f} days "
+                       f"before the as-of date; a prediction {remaining:.1f} days ahead is normally "
+                       f"made from one within {recent:.1f} days: the window carries the gap")
 
     # the ensemble, started at the last set from the fitted orbit there
     say(f"running the ensemble ({n} members)")
