@@ -117,6 +117,7 @@ nav:
       - Gradient cost: benchmarks/results/gradient_cost.md
       - Fit speed: benchmarks/results/fit_speed.md
       - Re-entry hindcasts: benchmarks/results/reentry_hindcast.md
+      - Re-entry hindcasts, before and after: benchmarks/results/reentry_hindcast_compare.md
       - Re-entry speed: benchmarks/results/reentry_speed.md
       - The thermosphere from many decays: benchmarks/results/density_population.md
       - Monte Carlo speed: benchmarks/results/study_speed.md

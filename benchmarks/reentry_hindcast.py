@@ -8,7 +8,9 @@ sets and space weather before that date. A horizon counts where the data reach i
 within ``max(3, h / 3)`` days before the as-of date (the predictor's own rule for enough
 data); elsewhere the row says so and is not scored. Kosmos 482's sets stop 128 days out, so it
 is scored from its last set (as of 2025-01-02T12:00Z), and Tiangong 1 from its 2017-Q4 sets
-alone as well.
+alone as well. Stale sets: Tiangong 1, SZ-11 and Delfi-PQ thinned to one set every 12 days, as
+of 30 days before re-entry (the last set 15 days old), flagged ``stale_days`` and predicted
+from the last set; they are left out of the spread's calibration.
 
 Scoring: the error is the ensemble median minus the re-entry, in % of the remaining lifetime
 (truth minus as-of). A re-entry known only to the day (``reentry_window_utc``; Kosmos 482's
@@ -23,6 +25,14 @@ objects' cases (the 90th percentile of ``|ln(T_true / T_central)|`` over 1.645),
 helps set its own window. The library's default, ``LN_B_SPREAD``, is compared with the spread
 calibrated on all of them.
 
+The baseline, in the same run and table: the field's simple standard method, one ballistic
+coefficient fitted to the mean semi-major axes of the last 30 days before the as-of date, the
+NRLMSIS 2.1 global mean read above the sphere (no latitude), the flux and Ap held at their
+81-day means as known on the as-of date, for the fit and the prediction alike; its date is the
+re-entry of that one decay ([`baseline`][baseline]). It shares the library's decay model and fit,
+so only the method differs. Where the re-entry is known to the minute (``reentry_utc`` without a
+window) the 3-day mean signed error is given too.
+
 Writes ``benchmarks/results/reentry_hindcast.md`` (tables), ``reentry_hindcast.json`` (every
 case) and ``reentry_hindcast.png`` (errors and windows), and the fan chart of one case,
 ``reentry_fan.png``.
@@ -31,6 +41,7 @@ case) and ``reentry_hindcast.png`` (errors and windows), and the fan chart of on
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -46,6 +57,26 @@ ROOT = Path(__file__).resolve().parents[1]
 HORIZONS = (90, 30, 10, 3)
 SCORED = (30, 10, 3)  # the horizons the summary pools (90 days is reported beside)
 KOSMOS_AS_OF = "2025-01-02T12:00:00Z"
+STALE = ("TIANGONG 1", "SZ-11 MODULE (Shenzhou-11 orbital module)", "DELFI-PQ")
+STALE_EVERY_DAYS, STALE_LAST_DAYS = 12.0, 15.0
+"""The stale-set cases: these objects thinned to one set every 12 days, as of 30 days before
+re-entry, the last set 15 days old (a 30-day prediction is normally made from one within 10)."""
+
+
+def thinned(obs, as_of, every=STALE_EVERY_DAYS, last=STALE_LAST_DAYS):
+    """``obs`` with one set every ``every`` days, the last ``last`` days before ``as_of``
+    (days since 1970)."""
+    import satdrag_jax as sd
+    from satdrag_jax.reentry.predict import days_since_unix
+
+    t = days_since_unix(obs.epoch)
+    keep, mark = [], as_of - last
+    for k in range(t.size - 1, -1, -1):
+        if t[k] <= mark:
+            keep.append(k)
+            mark = t[k] - every
+    keep = np.array(sorted(keep))
+    return sd.Observations(*(np.asarray(c)[keep] if isinstance(c, np.ndarray) else c for c in obs))
 
 
 def cases(data: Path):
@@ -66,6 +97,7 @@ def cases(data: Path):
         obs = sd.load_observations(path)
         t = days_since_unix(obs.epoch)
         window = o.get("reentry_window_utc") or (o["reentry_utc"], o["reentry_utc"])
+        minute = not o.get("reentry_window_utc")
         lo, hi = (float(days_since_unix(parse_utc(w))) for w in window)
         truth = float(days_since_unix(parse_utc(o["reentry_utc"])))
         for h in HORIZONS:
@@ -73,12 +105,18 @@ def cases(data: Path):
             before = t[t <= as_of]
             reach = before.size >= 3 and as_of - before[-1] <= max(3.0, h / 3.0)
             out.append({"name": o["name"], "path": str(path), "h": h, "as_of": as_of, "lo": lo, "hi": hi,
-                            "controlled": o["controlled"], "reach": bool(reach), "kind": "horizon"})
+                            "controlled": o["controlled"], "reach": bool(reach), "kind": "horizon",
+                        "minute": minute})
         if o["name"] == "KOSMOS 482":
             as_of = float(days_since_unix(parse_utc(KOSMOS_AS_OF)))
             out.append({"name": o["name"], "path": str(path), "h": round(truth - as_of, 1),
                             "as_of": as_of, "lo": lo, "hi": hi, "controlled": False, "reach": True,
                             "kind": "last set"})
+        if o["name"] in STALE:
+            as_of = truth - 30
+            out.append({"name": o["name"], "path": thinned(obs, as_of), "h": 30, "as_of": as_of,
+                        "lo": lo, "hi": hi, "controlled": False, "reach": True,
+                        "kind": "stale sets", "minute": minute})
         if o["name"] == "TIANGONG 1":
             q4 = (obs.epoch >= np.datetime64("2017-10-01")) & (obs.epoch < np.datetime64("2018-01-01"))
             sub = sd.Observations(*(np.asarray(c)[q4] if isinstance(c, np.ndarray) else c
@@ -89,6 +127,57 @@ def cases(data: Path):
     for c in out:
         c["as_of_utc"] = str(from_days(c["as_of"]))[:19] + "Z"
     return out
+
+
+BASELINE_DAYS = 30.0
+"""The baseline's fit window before the as-of date, days."""
+
+
+def baseline(c):
+    """The simple standard method's re-entry (days since 1970, or None) for case ``c``."""
+    import datetime
+
+    import jax.numpy as jnp
+
+    import satdrag_jax as sd
+    from satdrag_jax.atmosphere.activity import activity_series
+    from satdrag_jax.atmosphere.msis_activity import day_of_year_phase
+    from satdrag_jax.reentry.fit import fit_ballistic
+    from satdrag_jax.reentry.model import activity_tables, orbit_shape
+    from satdrag_jax.reentry.predict import days_since_unix
+
+    obs = c["path"] if isinstance(c["path"], sd.Observations) else sd.load_observations(c["path"])
+    t = days_since_unix(obs.epoch)
+    sel = (t <= c["as_of"]) & (t >= c["as_of"] - BASELINE_DAYS)
+    if sel.sum() < 3:
+        return None
+    t, a, e = t[sel], obs.a_km[sel], obs.e[sel]
+    ordinal_1970 = datetime.date(1970, 1, 1).toordinal()
+    day0 = int(np.floor(t[0])) - 1
+    as_of_day = int(np.floor(c["as_of"])) + ordinal_1970
+    n_days = 2048
+    series = activity_series(None, day0 + ordinal_1970, n_days, as_of=as_of_day)
+    known = series.known
+    fa = float(series.f107a[known][-1])
+    ap = float(np.mean(series.ap[known][-81:]))
+    flat = (np.full(n_days, fa), np.full(n_days, fa), np.full(n_days, ap))
+    inputs = (*flat, day_of_year_phase(series.day0), activity_tables(), None)
+    orbit = orbit_shape(float(e[0]))  # i = 0: the sphere
+    fit = fit_ballistic(t, a, orbit, inputs, t[0] - day0)
+    run = _baseline_decay()
+    inputs_j = (*(jnp.asarray(v) for v in inputs[:4]), *inputs[4:])
+    _, _, t_end, hit = run(fit.x[0], fit.x[1], orbit, inputs_j, t[0] - day0, jnp.zeros(2),
+                           float(n_days - 2 - (t[0] - day0)))
+    return float(t[0] + t_end) if bool(hit) else None
+
+
+@functools.lru_cache(maxsize=1)
+def _baseline_decay():
+    import jax
+
+    from satdrag_jax.reentry.model import decay_function
+
+    return jax.jit(decay_function())
 
 
 def score(median, q5, q95, c):
@@ -108,6 +197,7 @@ def predict(c, n, spread, seed=0, plot_data=False):
                            ln_b_spread=spread, plot_data=plot_data)
     central = r.fit.get("central_reentry_utc")
     row = {"status": r.status, "wall_s": r.wall_s, "sets": r.used[2], "window_days": r.fit.get("window_days"),
+           "stale_days": r.stale_days,
                "central": float(days_since_unix(np.datetime64(central.rstrip("Z")))) if central else None}
     if r.status == "predicted":
         q = [c["as_of"] + v for v in r.remaining_days]
@@ -144,7 +234,7 @@ def main(argv=None):
                   flush=True)
     lnr = {}
     for c in todo:
-        if c.get("central") is not None:
+        if c.get("central") is not None and c["kind"] != "stale sets":  # not in the calibration
             target = min(max(c["central"], c["lo"]), c["hi"])
             lnr.setdefault(c["name"], []).append(
                 abs(np.log(max(target - c["as_of"], 1e-3) / max(c["central"] - c["as_of"], 1e-3))))
@@ -167,6 +257,13 @@ def main(argv=None):
                 plot_reentry(r, str(args.out / "reentry_fan.png"), truth_utc=from_days(c["hi"]))
             err, holds = score(row.get("q50"), row.get("q5"), row.get("q95"), c)
             remaining = max(c["hi"] - c["as_of"], 1e-3)
+            base = baseline(c)
+            base_err, _ = score(base, base, base, c)
+            out.update(baseline=base, base_err_days=base_err,
+                       base_rel=abs(base_err) / remaining if base_err is not None else np.inf,
+                       signed=(row["q50"] - c["hi"]) / remaining if row.get("q50") else None,
+                       base_signed=(base - c["hi"]) / remaining if base is not None else None,
+                       minute=c.get("minute", False))
             out.update(row, spread=spread, err_days=err, holds=holds,
                        rel=abs(err) / remaining if err is not None else np.inf,
                        half=(row["q95"] - row["q5"]) / 2 / remaining if err is not None else None)
@@ -183,9 +280,11 @@ def summary(rows, names, horizons, kinds=("horizon",)):
     sel = [r for r in rows if r["name"] in names and r["reach"]
            and (r["kind"] != "horizon" or r["h"] in horizons) and r["kind"] in kinds]
     rel = [r["rel"] for r in sel]
+    base = [r.get("base_rel", np.inf) for r in sel]
     halves = [r["half"] for r in sel if r.get("half") is not None]
     return {"cases": len(sel), "predicted": sum(r.get("status") == "predicted" for r in sel),
                 "median_rel": float(np.median(rel)) if rel else None,
+                "baseline_median_rel": float(np.median(base)) if base else None,
                 "coverage": float(np.mean([r["holds"] for r in sel])) if sel else None,
                 "mean_half": float(np.mean(halves)) if halves else None}
 
@@ -197,31 +296,44 @@ def report(rows, spread_all, spread_default, args, wall, version):
         ("nine free decays + Kosmos 482 from its last set",
          summary(rows, free + ["KOSMOS 482"], SCORED, ("horizon", "last set"))),
         ("nine free decays, 90 d", summary(rows, free, (90,))),
+        ("stale sets: three objects, a set every 12 days, the last 15 d old, 30 d",
+         summary(rows, list(STALE), (30,), ("stale sets",))),
     ]
     lines = ["# Re-entry hindcasts", "",
              f"`python benchmarks/reentry_hindcast.py --n {args.n}`" + (" --quick" if args.quick else ""),
              f"({machine()}; satdrag_jax {version}; {wall / 60:.1f} min in all).", "",
-             "| group | cases | with a date | median error / remaining life | 5-95 % holds it | mean half-width |",
-             "|---|---|---|---|---|---|"]
+             "| group | cases | with a date | median error / remaining life | baseline's | 5-95 % holds it | mean half-width |",
+             "|---|---|---|---|---|---|---|"]
     for label, s in groups:
         if s["cases"]:
             lines.append(f"| {label} | {s['cases']} | {s['predicted']} | {100 * s['median_rel']:.1f} % | "
+                         f"{100 * s['baseline_median_rel']:.1f} % | "
                          f"{100 * s['coverage']:.0f} % | "
                          + (f"{100 * s['mean_half']:.0f} % |" if s["mean_half"] is not None else "- |"))
+    minute = [r for r in rows if r.get("minute") and r["reach"] and r["kind"] == "horizon"
+              and r["h"] == 3 and r.get("signed") is not None]
+    if minute:
+        names = ", ".join(sorted(r["name"].split(" (")[0] for r in minute))
+        base = [r["base_signed"] for r in minute if r.get("base_signed") is not None]
+        lines += ["", (f"Re-entries known to the minute ({names}), 3 days out: mean signed error "
+                  f"{100 * np.mean([r['signed'] for r in minute]):+.1f} % of the remaining life "
+                  f"(baseline {100 * np.mean(base):+.1f} %), against `reentry_utc`.")]
     lines += ["", (f"Spread of ln B: default `LN_B_SPREAD` = {spread_default}; calibrated on all cases "
               f"{spread_all:.3f}; each object's ensemble uses the spread of the others (column `spread`)."),
-              "", "| object | case | as of (UTC) | status | sets | window, d | error, d | error / life | holds | half-width | spread | wall, s |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "", "| object | case | as of (UTC) | status | sets | window, d | error, d | error / life | baseline | holds | half-width | spread | wall, s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         case = f"{r['h']} d" if r["kind"] == "horizon" else f"{r['kind']} ({r['h']} d)"
         if not r["reach"]:
-            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | data do not reach | | | | | | | | |")
+            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | data do not reach | | | | | | | | | |")
             continue
         if r.get("err_days") is None:
-            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | | | inf | no | | | {r['wall_s']:.1f} |")
+            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | | | inf | "
+                         f"{_pct(r.get('base_rel'))} | no | | | {r['wall_s']:.1f} |")
             continue
         lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | "
                      f"{r['window_days']:.1f} | {r['err_days']:+.2f} | {100 * r['rel']:.1f} % | "
+                     f"{_pct(r.get('base_rel'))} | "
                      f"{'yes' if r['holds'] else 'no'} | {100 * r['half']:.0f} % | {r['spread']:.3f} | {r['wall_s']:.1f} |")
     text = "\n".join(lines) + "\n"
     print(text)
@@ -229,6 +341,10 @@ def report(rows, spread_all, spread_default, args, wall, version):
     (args.out / f"reentry_hindcast{suffix}.md").write_text(text)
     (args.out / f"reentry_hindcast{suffix}.json").write_text(json.dumps(rows, indent=1, default=float))
     figure(rows, args.out / f"reentry_hindcast{suffix}.png")
+
+
+def _pct(x):
+    return "" if x is None else ("inf" if not np.isfinite(x) else f"{100 * x:.1f} %")
 
 
 def figure(rows, path):
