@@ -84,10 +84,9 @@ def test_the_adaptive_solver_records_its_steps():
 # --- the Kosmos 482 NRLMSIS fit ---------------------------------------------------------------
 
 
-SETTLED_SIGMA = {"e": 7.93e-4, "hp_km": 2.20}
-"""The misfit scales the full fit settles on (measured from the packaged values: 7.932e-4 and
-2.196 km after its eight passes, 55 iterations): fixed, the fit is one pass of a few
-iterations."""
+SETTLED_SIGMA = {"e": 6.51e-4, "hp_km": 2.38}
+"""The misfit scales the full fit settles on (measured from the documented start: 6.507e-4 and
+2.381 km after its passes, 72 iterations): fixed, the fit is one pass of a few iterations."""
 
 
 @pytest.fixture(scope="module")
@@ -108,9 +107,9 @@ def msis_cost(packaged_fit):
 @needs_space_weather
 def test_the_packaged_fit_follows_the_observed_decay_far_closer_than_the_exponential():
     """The packaged eps, flux exponent and curvature (the fit's) against the 2000-2025 TLEs:
-    the rms timing residual (span weights) within the target of 30 days (measured 23.2; the
-    largest, 47.7 days late, at the lone set of 2021-08-21), against hundreds of days for the
-    constant exponential fit (kosmos482: 416)."""
+    the rms timing residual (span weights) within the target of 30 days (measured 18.3, 13.8
+    unweighted, at most 38.9), against hundreds of days for the constant exponential fit
+    (kosmos482: 416)."""
     obs = sd.load_observations(KOSMOS_TLE)
     msis = sd.timing_residuals(fit_scenario(obs, "kosmos482-msis"), obs, "averaged")
     exp = sd.timing_residuals(fit_scenario(obs, "kosmos482"), obs, "averaged")
