@@ -11,8 +11,9 @@ writes, beside this script,
   library reads (their values unchanged).
 
 The decay is the model of [`satdrag_jax.reentry.model`][satdrag_jax.reentry.model] (the averaged
-equations under the NRLMSIS 2.1 global mean, fed its daily inputs: the F10.7 of the day before,
-the 81-day mean, the daily Ap, the season), under the space weather that was then observed,
+equations under the NRLMSIS 2.1 global mean read at geodetic heights for the orbit's
+inclination, fed its daily inputs: the F10.7 of the day before, the 81-day mean, the daily Ap,
+the season), under the space weather that was then observed,
 which a prediction as of a date within the decay does not know after that date. The sets then
 carry the scatter of real TLEs: the mean semi-major axis
 with ``A_NOISE_KM`` and the eccentricity with ``E_NOISE`` (one standard deviation, Gaussian),
@@ -58,7 +59,7 @@ def simulate(sw, rng):
 
     from satdrag_jax.atmosphere.activity import activity_series
     from satdrag_jax.atmosphere.msis_activity import day_of_year_phase
-    from satdrag_jax.reentry.model import activity_tables, decay_function
+    from satdrag_jax.reentry.model import activity_tables, decay_function, orbit_shape
     from satdrag_jax.reentry.predict import days_since_unix
 
     t0 = float(days_since_unix(np.datetime64(START, "us")))
@@ -69,12 +70,13 @@ def simulate(sw, rng):
     if not series.known.all():
         raise SystemExit("the space-weather file must hold every day of the decay, observed")
     inputs = (jnp.asarray(series.f107), jnp.asarray(series.f107a), jnp.asarray(series.ap),
-              day_of_year_phase(series.day0), activity_tables())
+              day_of_year_phase(series.day0), activity_tables(), None)
     step = 1.0 / SETS_PER_DAY
     t = np.arange(0.0, horizon - 5.0, step) + rng.uniform(-0.2, 0.2, int((horizon - 5.0) / step))
     t = np.sort(np.clip(t, 0.0, None))
     a, e, t_end, down = decay_function(1e-9)(
-        jnp.log(B_M2_KG), A0_KM, E0, inputs, t0 - day0, jnp.asarray(t), float(horizon - 5))
+        jnp.log(B_M2_KG), A0_KM, orbit_shape(E0, INCLINATION_DEG), inputs, t0 - day0,
+        jnp.asarray(t), float(horizon - 5))
     a, e = np.asarray(a), np.asarray(e)
     if not bool(down):
         raise SystemExit("no re-entry within the horizon: change the start or the orbit")

@@ -508,7 +508,7 @@ def test_fan_chart_counts_a_member_that_came_down_at_the_reentry_height():
 
 
 ROOT = Path(__file__).resolve().parents[1]
-SIMULATED_REENTRY = np.datetime64("2024-04-24T16:15:11")  # examples/README.md
+SIMULATED_REENTRY = np.datetime64("2024-05-02T00:30:50")  # examples/README.md
 
 
 def readme_reentry_commands() -> list[list[str]]:
