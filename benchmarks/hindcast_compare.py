@@ -52,8 +52,8 @@ def main(argv=None) -> None:
     lines = ["# Re-entry hindcasts: 3 and 10 days, before and after", "",
              f"`python benchmarks/hindcast_compare.py {args.before.name} {args.after.name}`", "",
              f"- before: {args.label_before}", f"- after: {args.label_after}", "",
-             "Error: the median minus the re-entry (or its day-long window), in % of the "
-             "remaining life; negative is early.", "",
+             ("Error: the median minus the re-entry (or its day-long window), in % of the "
+             "remaining life; negative is early."), "",
              "| object | horizon | before: error | holds | after: error | holds |",
              "|---|---|---|---|---|---|"]
     summary = []
