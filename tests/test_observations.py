@@ -103,6 +103,18 @@ def test_semi_major_axis_is_sgp4s_brouwer_mean():
         assert abs(a_km - kozai) > 1e-5 * kozai  # the J2 term is there
 
 
+def test_the_orientation_is_read_from_tle_and_optional_in_csv(tmp_path):
+    """The inclination and argument of perigee of each set (NRLMSIS's geodetic heights need
+    them); a CSV without them has none, and an inclination outside 0-180 deg is refused."""
+    obs = read_tle(write(tmp_path, "k.tle", [L1, L2, M1, M2]))
+    np.testing.assert_allclose(obs.i_deg, [52.0987, 52.1205], atol=1e-9)
+    np.testing.assert_allclose(obs.argp_deg, [139.3635, 317.6011], atol=1e-9)
+    plain = read_csv(write(tmp_path, "p.csv", ["t_days,e,hp_km", "0,0.001,300", "1,0.001,299"]))
+    assert plain.i_deg is None and plain.argp_deg is None
+    with pytest.raises(ObservationError, match=r"i_deg = 190.0 is outside 0 to 180"):
+        read_csv(write(tmp_path, "b.csv", ["t_days,e,hp_km,i_deg", "0,0.001,300,190"]))
+
+
 def test_plus_signs_and_space_padded_catalogue_read_like_the_plain_form(tmp_path):
     plain1 = checksum(L1[:68].replace("+", " "))
     padded1 = checksum(L1[:68].replace("1 06073U", "1  6073U"))
@@ -220,11 +232,11 @@ def test_csv_round_trip_is_exact(tmp_path):
     path = tmp_path / "kosmos.csv"
     write_csv(obs, path)
     back = load_observations(path)
-    for field in ("epoch", "t_days", "e", "a_km", "hp_km", "ha_km"):
+    for field in ("epoch", "t_days", "e", "a_km", "hp_km", "ha_km", "i_deg", "argp_deg"):
         np.testing.assert_array_equal(getattr(back, field), getattr(obs, field))
     # and the dict form, through JSON
     again = Observations.from_dict(json.loads(json.dumps(obs.to_dict())))
-    for field in ("epoch", "t_days", "e", "a_km", "hp_km", "ha_km"):
+    for field in ("epoch", "t_days", "e", "a_km", "hp_km", "ha_km", "i_deg", "argp_deg"):
         np.testing.assert_array_equal(getattr(again, field), getattr(obs, field))
     assert again.source == obs.source
 
