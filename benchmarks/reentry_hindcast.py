@@ -41,7 +41,6 @@ case) and ``reentry_hindcast.png`` (errors and windows), and the fan chart of on
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import sys
@@ -143,7 +142,7 @@ def baseline(c):
     from satdrag_jax.atmosphere.activity import activity_series
     from satdrag_jax.atmosphere.msis_activity import day_of_year_phase
     from satdrag_jax.reentry.fit import fit_ballistic
-    from satdrag_jax.reentry.model import activity_tables, orbit_shape
+    from satdrag_jax.reentry.model import activity_tables, jitted_decay, orbit_shape
     from satdrag_jax.reentry.predict import days_since_unix
 
     obs = c["path"] if isinstance(c["path"], sd.Observations) else sd.load_observations(c["path"])
@@ -164,20 +163,11 @@ def baseline(c):
     inputs = (*flat, day_of_year_phase(series.day0), activity_tables(), None)
     orbit = orbit_shape(float(e[0]))  # i = 0: the sphere
     fit = fit_ballistic(t, a, orbit, inputs, t[0] - day0)
-    run = _baseline_decay()
+    run = jitted_decay()
     inputs_j = (*(jnp.asarray(v) for v in inputs[:4]), *inputs[4:])
     _, _, t_end, hit = run(fit.x[0], fit.x[1], orbit, inputs_j, t[0] - day0, jnp.zeros(2),
                            float(n_days - 2 - (t[0] - day0)))
     return float(t[0] + t_end) if bool(hit) else None
-
-
-@functools.lru_cache(maxsize=1)
-def _baseline_decay():
-    import jax
-
-    from satdrag_jax.reentry.model import decay_function
-
-    return jax.jit(decay_function())
 
 
 def score(median, q5, q95, c):

@@ -97,12 +97,11 @@ def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = Tr
     r = p / w
     sqrt_p = jnp.sqrt(p)
     law = atmosphere.at(tau)  # the law at the state's time (static: itself)
-    cos_d, sin_d = jnp.cos(delta), jnp.sin(delta)
-    sin_u = sin_l * cos_d + cos_l * sin_d  # u = L + delta, the argument of latitude
-    if is_geodetic(law):  # static: the latitude only where the law reads the ellipsoid
-        rho = law.density(effective_radius(law, r, jnp.sin(inc) * sin_u))
-    else:
-        rho = law.density(r)
+    geodetic = is_geodetic(law)  # static: the latitude only where the law reads the ellipsoid
+    if geodetic or lateral:  # u = L + delta, the argument of latitude, by the angle sums
+        cos_d, sin_d = jnp.cos(delta), jnp.sin(delta)
+        sin_u = sin_l * cos_d + cos_l * sin_d
+    rho = law.density(effective_radius(law, r, jnp.sin(inc) * sin_u) if geodetic else r)
     a = forces.eps * rho * v / sqrt_p
     cx, cy, cn = forces.cx, forces.cy, forces.cn
     cyw = cy / w
@@ -116,7 +115,6 @@ def rates_tau_cs(cos_l, sin_l, y, forces: Forces, atmosphere, lateral: bool = Tr
         zero = jnp.zeros_like(dp)
         return jnp.stack([dp, dk, dq, one, zero, zero, zero])
     # Lateral force, eq. (3.1); guarded so that cn = 0 never divides by sin(i) = 0.
-    # u = L + delta, by the angle-sum formulas.
     cos_u = cos_l * cos_d - sin_l * sin_d
     b = forces.eps * rho * cn * v2 / (sqrt_p * w)
     di = b * cos_u

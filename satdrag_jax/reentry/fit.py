@@ -14,7 +14,6 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -25,9 +24,9 @@ from .model import (
     FIT_LANES,
     REENTRY_PERIGEE_KM,
     batch_function,
-    decay_function,
     device_count,
     grid_function,
+    jitted_decay,
     orbit_shape,
     steps_function,
 )
@@ -172,12 +171,7 @@ def fit_ballistic(t, a, orbit, inputs, start, x0=None, ln_b_range=None,
 
 def _adaptive_check(x, orbit, inputs, start, ts, n, a_grid, rtol) -> float:
     """The largest change (m) of the model at the sets when re-solved with adaptive steps."""
-    f = _adaptive(float(rtol))
+    f = jitted_decay(float(rtol))
     a, _, _, _ = f(x[0], x[1], orbit, inputs, start, jnp.asarray(ts), float(ts[-1]) + 0.01)
     a = np.asarray(a)[:n]
     return float(np.nanmax(np.abs(a - a_grid[:n]))) * 1e3 if np.isfinite(a).any() else np.nan
-
-
-@functools.lru_cache(maxsize=4)
-def _adaptive(rtol: float):
-    return jax.jit(decay_function(rtol))

@@ -129,6 +129,13 @@ def decay_function(rtol: float = 1e-7):
     return f
 
 
+@functools.lru_cache(maxsize=4)
+def jitted_decay(rtol: float = 1e-7):
+    """[`decay_function`][satdrag_jax.reentry.model.decay_function] jitted, once per tolerance: the central run, the fit's adaptive
+    check and anything else that runs one decay share its compiled program."""
+    return jax.jit(decay_function(float(rtol)))
+
+
 def steps_function(rtol: float = 1e-7):
     """Jitted ``f(ln_b, a0, orbit, inputs, start, stop_days) -> step ends`` (days after the start,
     NaN-padded to [`STEP_RECORD`][satdrag_jax.reentry.model.STEP_RECORD]): the adaptive solver's accepted steps of the decay of

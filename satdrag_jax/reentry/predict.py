@@ -31,13 +31,11 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import functools
 import os
 import time
 from pathlib import Path
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -56,8 +54,8 @@ from .model import (
     REENTRY_PERIGEE_KM,
     activity_tables,
     batch_function,
-    decay_function,
     device_count,
+    jitted_decay,
     orbit_shape,
 )
 
@@ -602,13 +600,8 @@ def _central(x, orbit, inputs, start, horizon, t=None):
     re-entry after ``start`` (``horizon`` if none) and whether it re-entered."""
     t = np.zeros(2) if t is None else np.asarray(t, dtype=np.float64)
     inputs = (*(jnp.asarray(v) for v in inputs[:4]), *inputs[4:])
-    a, e, t_end, hit = _decay()(x[0], x[1], orbit, inputs, start, jnp.asarray(t), horizon)
+    a, e, t_end, hit = jitted_decay()(x[0], x[1], orbit, inputs, start, jnp.asarray(t), horizon)
     return np.asarray(a), np.asarray(e), float(t_end), bool(hit)
-
-
-@functools.lru_cache(maxsize=1)
-def _decay():
-    return jax.jit(decay_function())
 
 
 def _history_span(epochs) -> str:
