@@ -387,7 +387,7 @@ def solve_on_grid(f: Callable, grid, y0, args, event: Callable,
         init = Sub(y, ks, jnp.array(False), jnp.array(False), xa, y, jnp.zeros_like(h), ks)
         return lax.fori_loop(0, n, one, init)
 
-    def body(c: C, ends):
+    def advance(c: C, ends):
         xa, xb = ends
         h = xb - xa
         take = ~c.done
@@ -413,6 +413,14 @@ def solve_on_grid(f: Callable, grid, y0, args, event: Callable,
             ks_hit=jnp.where(hit, sub.ks_hit, c.ks_hit),
         )
         return new, out
+
+    def body(c: C, ends):
+        # A zero-length interval (the padding of a grid to its compiled length) changes
+        # nothing: skipped, not stepped, so padding costs no evaluations of ``f`` (the branch
+        # is a real one wherever the grid is not batched, as under jacfwd's tangents).
+        xa, xb = ends
+        return lax.cond(xb > xa, advance, lambda c_, _: (c_, jnp.where(c_.done, jnp.nan, c_.y)),
+                        c, ends)
 
     init = C(y0, ks0, start_hit, start_hit, jnp.array(False), jnp.array(0), grid[0], y0,
              jnp.zeros_like(grid[0]), ks0)
