@@ -118,6 +118,7 @@ nav:
       - Fit speed: benchmarks/results/fit_speed.md
       - Re-entry hindcasts: benchmarks/results/reentry_hindcast.md
       - Re-entry hindcasts, before and after: benchmarks/results/reentry_hindcast_compare.md
+      - Eccentric decays: benchmarks/results/eccentric_decays.md
       - Re-entry speed: benchmarks/results/reentry_speed.md
       - The thermosphere from many decays: benchmarks/results/density_population.md
       - NRLMSIS's daily inputs: benchmarks/results/msis_inputs.md
