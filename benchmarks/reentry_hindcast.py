@@ -19,11 +19,14 @@ date) is scored against that window: the error is the distance from the median t
 ``insufficient_data``) counts as an infinite error and a miss. Medians are pooled over the
 cases.
 
-The ensemble's spread of ``ln B`` is validated out of sample: a first pass makes the central
-prediction of every case; each object's ensemble then uses the spread calibrated on the other
-objects' cases (the 90th percentile of ``|ln(T_true / T_central)|`` over 1.645), so no object
-helps set its own window. The library's default, ``LN_B_SPREAD``, is compared with the spread
-calibrated on all of them.
+Both numbers chosen on these objects are chosen leaving each object out: a first pass makes
+the central prediction of every case at each window fraction of ``FRACTIONS`` (the final fit's
+span as a fraction of the first fit's remaining life); each object is then predicted with the
+fraction of least median central error over the other objects' cases, and its ensemble's
+spread of ``ln B`` calibrated on the other objects' cases at that fraction (the 90th
+percentile of ``|ln(T_true / T_central)|`` over 1.645), so no object helps set its own
+window or fit span. The library's defaults, ``WINDOW_FRACTION`` and ``LN_B_SPREAD``, are
+compared with the values chosen on all of them.
 
 The baseline, in the same run and table: the field's simple standard method, one ballistic
 coefficient fitted to the mean semi-major axes of the last 30 days before the as-of date, the
@@ -58,6 +61,8 @@ SCORED = (30, 10, 3)  # the horizons the summary pools (90 days is reported besi
 KOSMOS_AS_OF = "2025-01-02T12:00:00Z"
 STALE = ("TIANGONG 1", "SZ-11 MODULE (Shenzhou-11 orbital module)", "DELFI-PQ")
 STALE_EVERY_DAYS, STALE_LAST_DAYS = 12.0, 15.0
+FRACTIONS = (0.15, 0.25, 0.4, 0.6, 1.0)
+"""The window fractions the first pass tries (``predict_reentry(window_fraction=...)``)."""
 """The stale-set cases: these objects thinned to one set every 12 days, as of 30 days before
 re-entry, the last set 15 days old (a 30-day prediction is normally made from one within 10)."""
 
@@ -179,12 +184,12 @@ def score(median, q5, q95, c):
     return err, bool(q5 <= c["hi"] and q95 >= c["lo"])
 
 
-def predict(c, n, spread, seed=0, plot_data=False):
+def predict(c, n, spread, fraction, seed=0, plot_data=False):
     import satdrag_jax as sd
     from satdrag_jax.reentry.predict import days_since_unix, from_days
 
     r = sd.predict_reentry(c["path"], as_of=from_days(c["as_of"]), n=n, seed=seed,
-                           ln_b_spread=spread, plot_data=plot_data)
+                           ln_b_spread=spread, plot_data=plot_data, window_fraction=fraction)
     central = r.fit.get("central_reentry_utc")
     row = {"status": r.status, "wall_s": r.wall_s, "sets": r.used[2], "window_days": r.fit.get("window_days"),
            "stale_days": r.stale_days,
@@ -207,7 +212,7 @@ def main(argv=None):
 
     host_devices()  # the batches split over the cores, as in `satdrag reentry`
     import satdrag_jax as sd
-    from satdrag_jax.reentry.predict import LN_B_SPREAD
+    from satdrag_jax.reentry.predict import LN_B_SPREAD, WINDOW_FRACTION
 
     t_all = time.perf_counter()
     todo = cases(args.data)
@@ -215,31 +220,33 @@ def main(argv=None):
         keep = {"DELFI-PQ", "CZ-5B R/B (2021, Tianhe launch)", "TIANGONG 2"}
         todo = [c for c in todo if c["name"] in keep]
         args.n = 100
-    # pass 1: the central predictions (the ensemble's size does not change them)
+    # pass 1: the central predictions at every fraction (the ensemble's size does not change them)
     for c in todo:
+        c["centrals"] = {}
         if c["reach"]:
-            row, _ = predict(c, 20, LN_B_SPREAD)
-            c["central"], c["status"] = row["central"], row["status"]
+            for f in FRACTIONS:
+                row, _ = predict(c, 20, LN_B_SPREAD, f)
+                c["centrals"][f] = row["central"]
             print(f"central  {c['name'][:24]:24s} {c['kind']:>12s} h={c['h']:6}: {row['status']}",
                   flush=True)
-    lnr = {}
-    for c in todo:
-        if c.get("central") is not None and c["kind"] != "stale sets":  # not in the calibration
-            target = min(max(c["central"], c["lo"]), c["hi"])
-            lnr.setdefault(c["name"], []).append(
-                abs(np.log(max(target - c["as_of"], 1e-3) / max(c["central"] - c["as_of"], 1e-3))))
-    everyone = [v for vs in lnr.values() for v in vs]
-    spread_all = float(np.quantile(everyone, 0.9) / 1.645) if everyone else None
+    calibrating = [c for c in todo if c["reach"] and c["kind"] != "stale sets"]
+    names = sorted({c["name"] for c in calibrating})
+    central_err = {f: median_central_error(calibrating, f) for f in FRACTIONS}
+    fraction_all = min(FRACTIONS, key=lambda f: central_err[f])
+    fraction_of = {x: min(FRACTIONS, key=lambda f: median_central_error(
+        [c for c in calibrating if c["name"] != x], f)) for x in names}
+    spread_all = spread_of(calibrating, fraction_all)
     # pass 2: each object's ensemble with the spread calibrated on the others
     rows = []
     for c in todo:
         out = {"name": c["name"], "kind": c["kind"], "h": c["h"], "as_of_utc": c["as_of_utc"],
                    "reach": c["reach"], "remaining": c["hi"] - c["as_of"]}
         if c["reach"]:
-            others = [v for k, vs in lnr.items() if k != c["name"] for v in vs]
-            spread = float(np.quantile(others, 0.9) / 1.645)
+            # an object with no calibrating case of its own takes the choice made on all
+            fraction = fraction_of.get(c["name"], fraction_all)
+            spread = spread_of([o for o in calibrating if o["name"] != c["name"]], fraction)
             fan = c["name"] == "SQX-1 R/B" and c["h"] == 10
-            row, r = predict(c, args.n, spread, plot_data=fan)
+            row, r = predict(c, args.n, spread, fraction, plot_data=fan)
             if fan and r.status == "predicted":
                 from satdrag_jax.plotting.reentry import plot_reentry
                 from satdrag_jax.reentry.predict import from_days
@@ -254,7 +261,7 @@ def main(argv=None):
                        signed=(row["q50"] - c["hi"]) / remaining if row.get("q50") else None,
                        base_signed=(base - c["hi"]) / remaining if base is not None else None,
                        minute=c.get("minute", False))
-            out.update(row, spread=spread, err_days=err, holds=holds,
+            out.update(row, spread=spread, fraction=fraction, err_days=err, holds=holds,
                        rel=abs(err) / remaining if err is not None else np.inf,
                        half=(row["q95"] - row["q5"]) / 2 / remaining if err is not None else None)
             print(f"ensemble {c['name'][:24]:24s} {c['kind']:>12s} h={c['h']:6}: {row['status']:>18s} "
@@ -263,7 +270,35 @@ def main(argv=None):
                   + f"({row['wall_s']:.1f} s)", flush=True)
         rows.append(out)
     wall = time.perf_counter() - t_all
-    report(rows, spread_all, LN_B_SPREAD, args, wall, sd.__version__)
+    choice = {"spread_all": spread_all, "spread_default": LN_B_SPREAD,
+              "fraction_all": fraction_all, "fraction_default": WINDOW_FRACTION,
+              "central_error": central_err}
+    report(rows, choice, args, wall, sd.__version__)
+
+
+def central_error(c, f):
+    """|central - truth| / remaining life of case ``c`` at fraction ``f`` (inf: no date)."""
+    t = c["centrals"].get(f)
+    if t is None:
+        return np.inf
+    err, _ = score(t, t, t, c)
+    return abs(err) / max(c["hi"] - c["as_of"], 1e-3)
+
+
+def median_central_error(cs, f):
+    return float(np.median([central_error(c, f) for c in cs])) if cs else np.inf
+
+
+def spread_of(cs, f):
+    """The spread of ln B that covers 90 % of the cases ``cs`` at fraction ``f``: the 90th
+    percentile of ``|ln(T_true / T_central)|`` over 1.645 (the truth clamped to its window)."""
+    lnr = []
+    for c in cs:
+        t = c["centrals"].get(f)
+        if t is not None:
+            target = min(max(t, c["lo"]), c["hi"])
+            lnr.append(abs(np.log(max(target - c["as_of"], 1e-3) / max(t - c["as_of"], 1e-3))))
+    return float(np.quantile(lnr, 0.9) / 1.645)
 
 
 def summary(rows, names, horizons, kinds=("horizon",)):
@@ -279,7 +314,7 @@ def summary(rows, names, horizons, kinds=("horizon",)):
                 "mean_half": float(np.mean(halves)) if halves else None}
 
 
-def report(rows, spread_all, spread_default, args, wall, version):
+def report(rows, choice, args, wall, version):
     free = sorted({r["name"] for r in rows if r["name"] not in ("TIANGONG 2", "KOSMOS 482")})
     groups = [
         ("nine free decays, 30/10/3 d", summary(rows, free, SCORED)),
@@ -308,21 +343,30 @@ def report(rows, spread_all, spread_default, args, wall, version):
         lines += ["", (f"Re-entries known to the minute ({names}), 3 days out: mean signed error "
                   f"{100 * np.mean([r['signed'] for r in minute]):+.1f} % of the remaining life "
                   f"(baseline {100 * np.mean(base):+.1f} %), against `reentry_utc`.")]
-    lines += ["", (f"Spread of ln B: default `LN_B_SPREAD` = {spread_default}; calibrated on all cases "
-              f"{spread_all:.3f}; each object's ensemble uses the spread of the others (column `spread`)."),
-              "", "| object | case | as of (UTC) | status | sets | window, d | error, d | error / life | baseline | holds | half-width | spread | wall, s |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    err = choice["central_error"]
+    lines += ["", ("Window fraction, leave-one-object-out: the median central error / remaining life "
+                   "over every calibrating case at each fraction: "
+                   + ", ".join(f"{f:g}: {100 * err[f]:.1f} %" for f in sorted(err))
+                   + f"; chosen on all objects {choice['fraction_all']:g} (default "
+                   f"`WINDOW_FRACTION` = {choice['fraction_default']:g}); each object is predicted "
+                   "with the fraction chosen on the others (column `fraction`)."),
+              "", (f"Spread of ln B: default `LN_B_SPREAD` = {choice['spread_default']}; calibrated "
+                   f"on all cases at {choice['fraction_all']:g}: {choice['spread_all']:.3f}; each "
+                   "object's ensemble uses the spread of the others at its fraction (column `spread`)."),
+              "", "| object | case | as of (UTC) | status | sets | fraction | window, d | error, d | error / life | baseline | holds | half-width | spread | wall, s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         case = f"{r['h']} d" if r["kind"] == "horizon" else f"{r['kind']} ({r['h']} d)"
         if not r["reach"]:
-            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | data do not reach | | | | | | | | | |")
+            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | data do not reach | | | | | | | | | | |")
             continue
         if r.get("err_days") is None:
-            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | | | inf | "
+            lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | "
+                         f"{r['fraction']:g} | | | inf | "
                          f"{_pct(r.get('base_rel'))} | no | | | {r['wall_s']:.1f} |")
             continue
         lines.append(f"| {r['name']} | {case} | {r['as_of_utc']} | {r['status']} | {r['sets']} | "
-                     f"{r['window_days']:.1f} | {r['err_days']:+.2f} | {100 * r['rel']:.1f} % | "
+                     f"{r['fraction']:g} | {r['window_days']:.1f} | {r['err_days']:+.2f} | {100 * r['rel']:.1f} % | "
                      f"{_pct(r.get('base_rel'))} | "
                      f"{'yes' if r['holds'] else 'no'} | {100 * r['half']:.0f} % | {r['spread']:.3f} | {r['wall_s']:.1f} |")
     text = "\n".join(lines) + "\n"

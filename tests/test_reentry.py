@@ -322,6 +322,13 @@ def write_history(path, start="2001-01-01", days=20.0):
     return path
 
 
+@pytest.mark.parametrize("fraction", [0.0, -0.1, 1.5, float("nan")])
+def test_a_window_fraction_outside_0_to_1_is_refused_at_once(tmp_path, fraction):
+    obs = write_history(tmp_path / "obs.csv")
+    with pytest.raises(ReentryError, match=r"window_fraction = .*: must be in \(0, 1\]"):
+        sd.predict_reentry(obs, window_fraction=fraction, space_weather=tmp_path / "none.csv")
+
+
 @pytest.mark.parametrize("as_of", ["2100-01-01", "9999-12-31"])
 def test_a_far_future_as_of_date_is_refused_at_once(tmp_path, capsys, as_of):
     obs = write_history(tmp_path / "obs.csv")

@@ -336,7 +336,8 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
                     ln_b_spread: float = LN_B_SPREAD, plot_data: bool = False,
                     progress=None, allow_stale: bool | None = None,
                     density_correction=None, decay_at=(),
-                    future_activity: str = "forecast") -> ReentryPrediction:
+                    future_activity: str = "forecast",
+                    window_fraction: float = WINDOW_FRACTION) -> ReentryPrediction:
     """Predict when one object re-enters, with a 5-95 % window, as one could have on ``as_of``.
 
     Args:
@@ -368,6 +369,8 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
             from what was known then (the futures drawn around it); ``"observed"``: a
             hindcast's ceiling, the file's later days as they happened, the same for every
             member (what a perfect forecast of the flux and Ap would give).
+        window_fraction: the final fit's span as a fraction of the first fit's remaining life
+            (clipped to [`WINDOW_CLIP_DAYS`][satdrag_jax.reentry.predict.WINDOW_CLIP_DAYS]), in ``(0, 1]``.
 
     Returns:
         A [`ReentryPrediction`][satdrag_jax.reentry.predict.ReentryPrediction]; its status says whether there is a date.
@@ -387,6 +390,8 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
     check_members(n)
     if not horizon_days > 0:
         raise ReentryError(f"horizon_days = {horizon_days}: must be positive")
+    if not 0.0 < window_fraction <= 1.0:
+        raise ReentryError(f"window_fraction = {window_fraction}: must be in (0, 1]")
     if future_activity not in ("forecast", "observed"):
         raise ReentryError(f"future_activity = {future_activity!r}: 'forecast' or 'observed'")
     obs = load_history(observations)
@@ -466,7 +471,7 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
     first = fitted(first_fit)
     x1, t_end1 = first[0].x, first[1]
     remaining1 = max(t_end1 - t_as_of, 0.5)
-    span = float(np.clip(WINDOW_FRACTION * remaining1, *WINDOW_CLIP_DAYS))
+    span = float(np.clip(window_fraction * remaining1, *WINDOW_CLIP_DAYS))
     final = _select(t, free, t[-1], span)
     _correction(corr, int(np.floor(t[final[0]])) + _ORDINAL_1970)
     say(f"fitting the last {span:.1f} days ({final.size} sets)")
@@ -493,6 +498,7 @@ def predict_reentry(observations, *, as_of=None, space_weather=None, n: int = 10
         "stopped_by": fit.stopped_by,
         "adaptive_check_m": fit.adaptive_check_m,
         "window_days": span,
+        "window_fraction": float(window_fraction),
         "sets_in_window": int(np.count_nonzero(t[usable] >= t[-1] - span)),
         "sets": int(fit.n),
         "central_reentry_utc": iso_utc(from_days(t_end)) if reentered else None,
