@@ -122,6 +122,7 @@ nav:
       - Re-entry speed: benchmarks/results/reentry_speed.md
       - The thermosphere from many decays: benchmarks/results/density_population.md
       - NRLMSIS's daily inputs: benchmarks/results/msis_inputs.md
+      - Fit convergence: benchmarks/results/fit_convergence.md
       - Monte Carlo speed: benchmarks/results/study_speed.md
       - Monte Carlo on Dask: benchmarks/results/dask_study.md
   - Dependencies: dependencies.md
