@@ -13,8 +13,8 @@
 2. The cost on the fit's final grid and with the adaptive solver's steps along
    ``L (1, 1, 1) / sqrt(3)`` (``L`` the Cholesky factor of the cost's covariance) over +-3
    standard errors: the largest deviation from a polynomial fitted to the points (degree 4,
-   the issue's quartic, and 8), in units of the cost's range over the line. The picture is
-   ``docs/fit_cost_line.png``.
+   a quartic, and 8), in units of the cost's range over the line. The picture is
+   ``benchmarks/results/fit_cost_line.png``.
 
 Writes ``benchmarks/results/fit_convergence.md`` and ``.json``.
 """
@@ -49,7 +49,7 @@ KEYS = ("vehicle.eps", "atmosphere.flux_exponent", "atmosphere.flux_curvature")
 DOCUMENTED_START = {"vehicle.eps": 1.667e-6, "atmosphere.flux_exponent": 0.0,
                     "atmosphere.flux_curvature": 0.0}
 RESULTS = Path(__file__).parent / "results"
-PICTURE = Path(__file__).resolve().parents[1] / "docs" / "fit_cost_line.png"
+PICTURE = Path(__file__).parent / "results" / "fit_cost_line.png"
 
 
 def starts() -> list[tuple[str, dict]]:
@@ -177,7 +177,7 @@ def main(argv=None) -> None:
     lines += [
         (f"The cost along L (1, 1, 1) / sqrt(3) through the optimum, {args.points} points over "
          "+-3 standard errors: the largest deviation from a fitted polynomial, in units of the "
-         "cost's range over the line ([picture](../../docs/fit_cost_line.png))."),
+         "cost's range over the line ([picture](fit_cost_line.png))."),
         "",
         "| steps | quartic | degree 8 |",
         "|---|---:|---:|",
