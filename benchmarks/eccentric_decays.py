@@ -97,7 +97,7 @@ def main(argv=None) -> None:
     from satdrag_jax.estimation.observations import assemble
     from satdrag_jax.reentry import model as M
     from satdrag_jax.reentry import predict_reentry
-    from satdrag_jax.reentry.predict import from_days, iso_utc
+    from satdrag_jax.reentry.predict import days_since_unix, from_days, iso_utc, parse_utc
 
     sw_path = Path(args.data) / "SW-All.csv"
     use_space_weather(sw_path)
@@ -135,8 +135,7 @@ def main(argv=None) -> None:
             p = predict_reentry(obs, as_of=iso_utc(from_days(t_as_of)), n=args.n,
                                 future_activity="observed", horizon_days=float(MAX_DAYS))
             c = p.fit.get("central_reentry_utc")
-            central = (np.datetime64(c[:-1]) - np.datetime64("1970-01-01T00:00:00")) \
-                / np.timedelta64(1, "s") / 86400.0 if c else np.nan
+            central = float(days_since_unix(parse_utc(c))) if c else np.nan
             fit_err = 100.0 * (central - t_true) / horizon
             b = p.fit.get("ballistic_coefficient_m2_kg", np.nan)
             last = np.flatnonzero(t_apo[k] <= t_as_of)[-1]
